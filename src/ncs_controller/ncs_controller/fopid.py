@@ -1,0 +1,246 @@
+"""The parallel PI^lambda D^mu controller ``C(s) = Kp + Ki / s^lambda + Kd s^mu`` (Podlubny 1999).
+
+Realisation (written once; docs/modelling.md gives the reasons):
+
+* ``fractional="split"`` (default): an order is split into its integer part, realised exactly,
+  and a fractional remainder in (-1, 1) realised by an Oustaloup filter. ``1/s^lambda`` keeps an
+  exact integrator for every ``lambda > 0`` (``1/s^0.99 = (1/s) * s^0.01``), so a FOPID keeps
+  integral action below ``wb`` and the loop has no steady-state error. An integer
+  derivative ``s`` is the filtered ``s / (1 + s / wf)`` (``wf = derivative_filter``, default
+  ``wh``); a fractional ``s^mu`` with ``mu < 1`` is the (proper) Oustaloup filter alone.
+* ``fractional="direct"``: every order goes through Oustaloup filters (cascaded for |order| > 1),
+  as FOMCON-style band-limited blocks do: ``1/s^lambda`` then has finite gain ``wb^-lambda`` at DC.
+
+Integer PID is the case ``lambda = mu = 1`` in split mode: ``Kp + Ki/s + Kd s/(1 + s/wf)``.
+
+The continuous controller is discretised at ``Ts`` by ``method``: ``"zoh"`` (default; exact for
+the held error the time-driven controller sees, output at the sampling instant) or ``"tustin"``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+
+from ncs_core import validate as v
+from ncs_core.lti import StateSpace, first_order, gain, parallel, scale, series, zoh_integral
+
+from .oustaloup import OustaloupFilter
+
+GAIN_BOUNDS = (0.0, 1e6)
+ORDER_BOUNDS = (0.0, 2.0)
+PARAMETER_NAMES = ("Kp", "Ki", "Kd", "lam", "mu")
+
+
+@dataclass(frozen=True)
+class OustaloupOptions:
+    """Order ``2N+1`` and band ``(wb, wh)`` of every Oustaloup filter (paper: N=2, [1e-2, 1e2])."""
+
+    N: int = 2
+    wb: float = 1e-2
+    wh: float = 1e2
+
+    def __post_init__(self) -> None:
+        OustaloupFilter(0.5, self.N, self.wb, self.wh)  # validates
+
+
+@dataclass(frozen=True)
+class FOPID:
+    """Gains and orders of a PI^lambda D^mu controller and how it is realised.
+
+    Parameters
+    ----------
+    Kp, Ki, Kd : float
+        Non-negative gains.
+    lam, mu : float
+        Integral and derivative orders in [0, 2]; ``lam = mu = 1`` is the PID.
+    oustaloup : OustaloupOptions
+        Filter order and band.
+    fractional : {"split", "direct"}
+        How orders are realised (module docstring).
+    derivative_filter : float or None
+        Pole ``wf`` (rad/s) of an integer derivative; ``None`` means ``oustaloup.wh``.
+    """
+
+    Kp: float = 0.0
+    Ki: float = 0.0
+    Kd: float = 0.0
+    lam: float = 1.0
+    mu: float = 1.0
+    oustaloup: OustaloupOptions = field(default_factory=OustaloupOptions)
+    fractional: str = "split"
+    derivative_filter: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("Kp", "Ki", "Kd"):
+            object.__setattr__(self, name, v.real(name, getattr(self, name), lo=GAIN_BOUNDS[0], hi=GAIN_BOUNDS[1]))
+        for name, label in (("lam", "lambda"), ("mu", "mu")):
+            object.__setattr__(self, name, v.real(label, getattr(self, name), lo=ORDER_BOUNDS[0], hi=ORDER_BOUNDS[1]))
+        v.choice("fractional", self.fractional, ("split", "direct"))
+        if self.derivative_filter is not None:
+            v.positive("derivative_filter", self.derivative_filter)
+
+    @classmethod
+    def pid(cls, Kp: float, Ki: float, Kd: float, **kw) -> "FOPID":
+        return cls(Kp, Ki, Kd, 1.0, 1.0, **kw)
+
+    @classmethod
+    def from_vector(cls, x: Sequence[float], **kw) -> "FOPID":
+        """``(Kp, Ki, Kd)`` (PID) or ``(Kp, Ki, Kd, lambda, mu)``."""
+        x = list(x)
+        if len(x) == 3:
+            return cls.pid(*x, **kw)
+        if len(x) == 5:
+            return cls(*x, **kw)
+        raise v.NCSValueError("controller parameters", "3 (Kp, Ki, Kd) or 5 (Kp, Ki, Kd, lambda, mu) numbers", x)
+
+    def with_params(self, **kw) -> "FOPID":
+        return replace(self, **kw)
+
+    @property
+    def vector(self) -> np.ndarray:
+        return np.array([self.Kp, self.Ki, self.Kd, self.lam, self.mu])
+
+    @property
+    def wf(self) -> float:
+        return self.derivative_filter if self.derivative_filter is not None else self.oustaloup.wh
+
+    def _ou(self, gamma: float) -> StateSpace:
+        o = self.oustaloup
+        return OustaloupFilter(gamma, o.N, o.wb, o.wh).state_space()
+
+    def integral_part(self) -> StateSpace:
+        """Realisation of ``1/s^lambda``."""
+        lam = self.lam
+        if lam == 0.0:
+            return gain(1.0)
+        if self.fractional == "split":
+            n = math.ceil(lam - 1e-12)
+            sys = gain(1.0)
+            for _ in range(n):
+                sys = series(sys, first_order(None, 0.0))
+            rem = n - lam
+            return series(sys, self._ou(rem)) if rem > 1e-12 else sys
+        pieces = [-lam] if lam <= 1.0 else [-1.0, 1.0 - lam]
+        sys = gain(1.0)
+        for g in pieces:
+            sys = series(sys, self._ou(g))
+        return sys
+
+    def derivative_part(self) -> StateSpace:
+        """Realisation of ``s^mu`` (band-limited)."""
+        mu = self.mu
+        if mu == 0.0:
+            return gain(1.0)
+        if self.fractional == "split":
+            n = math.floor(mu + 1e-12)
+            rem = mu - n
+            sys = gain(1.0)
+            wf = self.wf
+            for _ in range(n):  # s / (1 + s/wf) = wf - wf^2/(s + wf)
+                sys = series(sys, StateSpace(np.array([[-wf]]), np.array([1.0]), np.array([-wf * wf]), wf))
+            return series(sys, self._ou(rem)) if rem > 1e-12 else sys
+        pieces = [mu] if mu <= 1.0 else [1.0, mu - 1.0]
+        sys = gain(1.0)
+        for g in pieces:
+            sys = series(sys, self._ou(g))
+        return sys
+
+    def state_space(self) -> StateSpace:
+        """Continuous realisation of the whole controller (error in, command out)."""
+        parts = [gain(self.Kp)]
+        if self.Ki:
+            parts.append(scale(self.integral_part(), self.Ki))
+        if self.Kd:
+            parts.append(scale(self.derivative_part(), self.Kd))
+        return parallel(parts)
+
+    def freqresp(self, w: np.ndarray) -> np.ndarray:
+        return self.state_space().freqresp(w)
+
+    def discretise(self, Ts: float, method: str = "zoh") -> "DiscreteController":
+        return DiscreteController.from_fopid(self, Ts, method)
+
+    def to_dict(self) -> dict:
+        return {"Kp": self.Kp, "Ki": self.Ki, "Kd": self.Kd, "lambda": self.lam, "mu": self.mu,
+                "oustaloup": {"N": self.oustaloup.N, "wb": self.oustaloup.wb, "wh": self.oustaloup.wh},
+                "fractional": self.fractional, "derivative_filter": self.wf}
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteController:
+    """``u[k] = Cd x[k] + Dd e[k]``, ``x[k+1] = Ad x[k] + Bd e[k]``; ``modal`` when Ad is diagonal."""
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Cd: np.ndarray
+    Dd: float
+    Ts: float
+    modal: bool
+
+    @property
+    def n(self) -> int:
+        return self.Ad.shape[0]
+
+    @classmethod
+    def from_fopid(cls, c: FOPID, Ts: float, method: str = "zoh") -> "DiscreteController":
+        Ts = v.positive("Ts", Ts)
+        v.choice("discretisation method", method, ("zoh", "tustin"))
+        ss = c.state_space()
+        m = ss.modal()
+        modal = m is not None
+        if modal:
+            ss = m
+        n = ss.n
+        if n == 0:
+            return cls(np.zeros((0, 0)), np.zeros(0), np.zeros(0), ss.D, Ts, True)
+        if method == "zoh":
+            Ad, Bd = zoh_integral(ss.A, ss.B, Ts)
+            Cd, Dd = ss.C.copy(), ss.D
+        else:  # bilinear (scipy.signal.cont2discrete's "bilinear" form)
+            ima = np.eye(n) - 0.5 * Ts * ss.A
+            Ad = np.linalg.solve(ima, np.eye(n) + 0.5 * Ts * ss.A)
+            Bd = np.linalg.solve(ima, Ts * ss.B)
+            Cd = np.linalg.solve(ima.T, ss.C)
+            Dd = ss.D + 0.5 * float(ss.C @ Bd)
+        if modal:
+            Ad = np.diag(np.diag(Ad))
+        return cls(np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), np.ascontiguousarray(Cd), float(Dd), Ts, modal)
+
+    def simulator(self, n_lanes: int) -> "ControllerBank":
+        return ControllerBank([self] * n_lanes)
+
+
+class ControllerBank:
+    """Step-by-step controllers over lanes (each lane may have its own gains), as the ROS node runs.
+
+    Lanes are padded to the largest state dimension; padded states stay zero.
+    """
+
+    def __init__(self, controllers: Sequence[DiscreteController]):
+        self.ctrls = list(controllers)
+        L = len(self.ctrls)
+        n = max((c.n for c in self.ctrls), default=0)
+        self.Ad = np.zeros((L, n, n))
+        self.Bd = np.zeros((L, n))
+        self.Cd = np.zeros((L, n))
+        self.Dd = np.array([c.Dd for c in self.ctrls], dtype=float)
+        for i, c in enumerate(self.ctrls):
+            self.Ad[i, :c.n, :c.n] = c.Ad
+            self.Bd[i, :c.n] = c.Bd
+            self.Cd[i, :c.n] = c.Cd
+        self.all_modal = all(c.modal for c in self.ctrls)
+        self.ad = np.einsum("lii->li", self.Ad).copy()
+        self.x = np.zeros((L, n))
+
+    def step(self, e: np.ndarray) -> np.ndarray:
+        """Return ``u[k]`` for error ``e[k]`` (one per lane) and advance the states."""
+        e = np.asarray(e, dtype=float)
+        u = np.einsum("li,li->l", self.Cd, self.x) + self.Dd * e
+        if self.all_modal:
+            self.x = self.ad * self.x + self.Bd * e[:, None]
+        else:
+            self.x = np.einsum("lij,lj->li", self.Ad, self.x) + self.Bd * e[:, None]
+        return u

@@ -1,0 +1,83 @@
+"""Oustaloup's recursive approximation of the fractional operator ``s^gamma``.
+
+Oustaloup, Levron, Mathieu & Nanot, "Frequency-band complex noninteger differentiator:
+characterization and synthesis", IEEE Trans. Circuits Syst. I 47(1), 25-39, 2000. With
+``(2N+1)`` pole/zero pairs on ``(wb, wh)`` (paper eq. (3)-(4)):
+
+``s^gamma ~ K prod_{k=-N}^{N} (s + w'_k) / (s + w_k)``,
+``w_k  = wb (wh/wb)^((k + N + (1+gamma)/2) / (2N+1))``,
+``w'_k = wb (wh/wb)^((k + N + (1-gamma)/2) / (2N+1))``, ``K = wh^gamma``.
+
+Valid for ``-1 <= gamma <= 1``; larger orders are split into an integer part and a
+fractional remainder by :mod:`ncs_controller.fopid`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ncs_core import validate as v
+from ncs_core.errors import NCSValueError
+from ncs_core.lti import StateSpace, first_order, gain, series
+
+
+@dataclass(frozen=True)
+class OustaloupFilter:
+    """Zeros ``w'_k``, poles ``w_k`` (as positive corner frequencies, rad/s) and gain ``K``."""
+
+    gamma: float
+    N: int
+    wb: float
+    wh: float
+
+    def __post_init__(self) -> None:
+        v.real("oustaloup order gamma", self.gamma, lo=-1.0, hi=1.0)
+        v.integer("oustaloup N", self.N, lo=0, hi=20)
+        wb = v.positive("oustaloup band low (wb)", self.wb)
+        wh = v.positive("oustaloup band high (wh)", self.wh)
+        if not wh > wb:
+            raise NCSValueError("oustaloup band", "wb < wh", (wb, wh))
+
+    @property
+    def order(self) -> int:
+        return 2 * self.N + 1
+
+    @property
+    def _k(self) -> np.ndarray:
+        return np.arange(-self.N, self.N + 1, dtype=float)
+
+    @property
+    def poles(self) -> np.ndarray:
+        r = self.wh / self.wb
+        return self.wb * r ** ((self._k + self.N + 0.5 * (1 + self.gamma)) / self.order)
+
+    @property
+    def zeros(self) -> np.ndarray:
+        r = self.wh / self.wb
+        return self.wb * r ** ((self._k + self.N + 0.5 * (1 - self.gamma)) / self.order)
+
+    @property
+    def gain(self) -> float:
+        return float(self.wh ** self.gamma)
+
+    def freqresp(self, w: np.ndarray) -> np.ndarray:
+        s = 1j * np.asarray(w, float)[:, None]
+        return self.gain * np.prod((s + self.zeros) / (s + self.poles), axis=1)
+
+    def state_space(self) -> StateSpace:
+        """Cascade of first-order sections; pole/zero pairs that cancel (integer gamma) are dropped."""
+        if self.gamma == 0.0:
+            return gain(1.0)
+        zs, ps = list(self.zeros), list(self.poles)
+        # cancel coincident pole/zero pairs (exact for gamma = +-1)
+        for z in list(zs):
+            for p in ps:
+                if abs(z - p) <= 1e-12 * max(z, p):
+                    zs.remove(z)
+                    ps.remove(p)
+                    break
+        sys = gain(self.gain)
+        for z, p in zip(zs, ps):
+            sys = series(sys, first_order(z, p))
+        return sys

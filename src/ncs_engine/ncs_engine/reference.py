@@ -1,0 +1,101 @@
+"""The reference loop: the model objects stepped tick by tick, packet by packet, in Python.
+
+This is the loop the distributed testbed runs (each node owns one of these objects), written
+straight from the timing rules of :mod:`ncs_engine.loop` with no precomputation. It is slow and
+serves as the oracle for the compiled kernel (tests) and as the benchmark's baseline.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ncs_controller import ControllerBank
+from ncs_netem import path_arrays
+from ncs_netem.relay import Receiver, Relay
+from ncs_plant import PlantSimulator
+
+from .cost import CostAccumulator
+from .engine import _plant, as_params, as_seeds, controllers_for
+from .loop import LoopSpec
+from .result import EpisodeBatch
+
+
+def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> EpisodeBatch:
+    """Same contract as :func:`ncs_engine.simulate`; every lane stepped in Python."""
+    s = as_seeds(seeds)
+    p = as_params(params, s.size)
+    if s.size == 1 and p.shape[0] > 1:
+        s = np.repeat(s, p.shape[0])
+    L = s.size
+    g = loop.grid
+    K, m, N = g.n_samples, g.m, g.n_ticks
+    plant = PlantSimulator(_plant(loop), L)
+    ctrl = ControllerBank(controllers_for(loop, p))
+    sc_path, ca_path = path_arrays(loop.network)
+    relay_sc = Relay(sc_path, s, K, m, g.h, N)
+    relay_ca = Relay(ca_path, s, K, m, g.h, N)
+    rx_ctrl = Receiver(L, sc_path.tso)
+    rx_act = Receiver(L, ca_path.tso)
+    cost = CostAccumulator(L, g.h, g.Ts, loop.setpoint, loop.cost)
+    alive = np.ones(L, bool)
+    t_div = np.full(L, -1.0)
+    jd = loop.disturbance_tick
+    ys = np.full((L, K + 1), np.nan)
+    us = np.full((L, K), np.nan)
+    uas = np.full((L, K), np.nan)
+    y_ticks = np.empty((L, m))
+    for k in range(K):
+        j0 = k * m
+        y = plant.sample()
+        bad = alive & ((np.abs(y) > loop.cost.divergence_bound) | ~np.isfinite(y))
+        if bad.any():
+            t_div[bad] = k * g.Ts
+            alive &= ~bad
+            plant.x[bad] = 0.0
+            ctrl.x[bad] = 0.0
+            plant.reset_lanes(bad)
+        ys[alive, k] = y[alive]
+        relay_sc.send(k, y)
+        for pkt in relay_sc.due(j0):
+            rx_ctrl.offer(pkt)
+        e = loop.setpoint - rx_ctrl.value
+        u = np.where(alive, ctrl.step(e), 0.0)
+        ctrl.x[~alive] = 0.0
+        us[alive, k] = u[alive]
+        cost.add_command(u)
+        relay_ca.send(k, u)
+        for i in range(m):
+            j = j0 + i
+            for pkt in relay_ca.due(j):
+                rx_act.offer(pkt)
+            if i == 0:
+                uas[alive, k] = rx_act.value[alive]
+            cost.add_applied(np.where(alive, rx_act.value, 0.0))
+            applied = np.where(alive, rx_act.value + (loop.disturbance.size if 0 <= jd <= j else 0.0), 0.0)
+            plant.push(applied)
+            y_ticks[:, i] = plant.output()
+            plant.advance()
+        cost.add_ticks(j0, y_ticks)
+    for pkt in relay_sc.due(N - 1):  # arrivals after the last instant still count as delivered
+        rx_ctrl.offer(pkt)
+    y_end = plant.sample()
+    ys[alive, K] = y_end[alive]
+    res = cost.finish(y_end, N)
+    metrics = np.full((L, 8), np.nan)
+    for c, name in enumerate(("J", "ITAE", "ISCO", "IAE", "ISE", "ITSE", "ISTES")):
+        metrics[:, c] = res[name]
+    metrics[:, 7] = -1.0
+    dead = ~alive
+    metrics[dead, 0] = loop.cost.penalty * (2.0 - t_div[dead] / g.T)
+    metrics[dead, 1:7] = np.nan
+    metrics[dead, 7] = t_div[dead]
+    counts = np.zeros((L, 2, 5), np.int64)
+    for pi, (rel, rx) in enumerate(((relay_sc, rx_ctrl), (relay_ca, rx_act))):
+        for lane, sch in enumerate(rel.sched):
+            c = sch.counts_dict()
+            counts[lane, pi] = [K, c["dropped"], rx.counts["discarded"][lane], rx.counts["delivered"][lane],
+                                c["in_flight"]]
+    batch = EpisodeBatch(loop, p, s, metrics, counts)
+    if record:
+        batch.t = np.arange(K + 1) * g.Ts
+        batch.y, batch.u, batch.u_applied = ys, us, uas
+    return batch

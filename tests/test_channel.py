@@ -1,0 +1,143 @@
+"""Network paths: random streams, loss, delay laws, the TSO buffer and its counters."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ncs_core.errors import NCSValueError
+from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, TruncNormal, Uniform, delay, schedule
+from ncs_netem.channel import KEY_ONE, PathArrays, packet_arrivals
+from ncs_netem.rng import STREAM_SC, next_u64, seed_state
+
+K, M, H = 4000, 10, 0.001
+N_TICKS = K * M
+
+
+def sched(spec: ChannelSpec, seed=3):
+    return schedule(PathArrays.of(spec, STREAM_SC), seed, K, M, H, N_TICKS)
+
+
+def test_compiled_and_python_generators_agree_bit_for_bit():
+    s1 = np.zeros(4, np.uint64)
+    s2 = np.zeros(4, np.uint64)
+    seed_state(2**40 + 7, 2, s1)
+    with np.errstate(over="ignore"):
+        seed_state.py_func(2**40 + 7, 2, s2)
+        a = [int(next_u64(s1)) for _ in range(50)]
+        b = [int(next_u64.py_func(s2)) for _ in range(50)]
+    assert a == b
+
+
+def test_packet_arrivals_python_equals_compiled():
+    p = PathArrays.of(ChannelSpec(Gamma(2.0, 0.02, 0.0, 0.1), 0.2), STREAM_SC)
+    k1 = np.empty(300, np.int64)
+    k2 = np.empty(300, np.int64)
+    packet_arrivals(11, p.stream, 300, M, H, p.drop_threshold, p.qtable, p.trace, k1)
+    with np.errstate(over="ignore"):
+        packet_arrivals.py_func(11, p.stream, 300, M, H, p.drop_threshold, p.qtable, p.trace, k2)
+    assert np.array_equal(k1, k2)
+
+
+@pytest.mark.parametrize("p", [0.0, 0.1, 0.5, 1.0])
+def test_drop_rate(p):
+    s = sched(ChannelSpec(Uniform(0, 0.05), p))
+    rate = s.counts_dict()["dropped"] / K
+    sigma = np.sqrt(max(p * (1 - p), 1e-12) / K)
+    assert abs(rate - p) <= 5 * sigma + 1e-12  # binomial, 5 sigma
+
+
+@pytest.mark.parametrize("law", [Constant(0.03), Uniform(0.0, 0.1), TruncNormal(0.05, 0.02, 0.0, 0.1),
+                                 Gamma(2.0, 0.02, 0.01, 0.09)], ids=lambda d: d.kind)
+def test_delays_within_bounds_and_counts_add_up(law):
+    s = sched(ChannelSpec(law, 0.1))
+    d = s.delays[np.isfinite(s.delays)]
+    assert d.min() >= law.lo - 1e-9 and d.max() <= law.hi + 1e-9
+    c = s.counts_dict()
+    assert c["sent"] == c["dropped"] + c["discarded"] + c["delivered"] + c["in_flight"] == K
+
+
+def test_uniform_delay_mean():
+    d = sched(ChannelSpec(Uniform(0.02, 0.06)), seed=5).delays
+    assert d.mean() == pytest.approx(0.04, abs=5 * 0.04 / np.sqrt(12 * K))
+
+
+def test_tso_accepts_only_newer_stamps():
+    s = sched(ChannelSpec(Uniform(0, 0.1), 0.1, tso_buffer=True))
+    held = s.ev_q[: s.n_events]
+    assert np.all(np.diff(held) > 0) and np.all(np.diff(s.ev_tick[: s.n_events]) > 0)
+    assert s.counts_dict()["discarded"] > 0.3 * K  # delays up to 10 samples reorder most packets
+
+
+def test_no_tso_discards_nothing_and_holds_last_arrival():
+    s = sched(ChannelSpec(Uniform(0, 0.1), 0.1, tso_buffer=False))
+    assert s.counts_dict()["discarded"] == 0
+    held = s.ev_q[: s.n_events]
+    assert np.any(np.diff(held) < 0)  # older samples do replace newer ones
+
+
+def test_constant_small_delay_keeps_order():
+    s = sched(ChannelSpec(Constant(0.004)))
+    c = s.counts_dict()
+    assert c["discarded"] == 0 and c["dropped"] == 0 and c["delivered"] == K
+
+
+@pytest.mark.parametrize("arrival,tick", [("exclusive", 1), ("inclusive", 0)])
+def test_zero_delay_arrival_rule(arrival, tick):
+    s = sched(ChannelSpec(Constant(0.0), arrival=arrival))
+    assert s.ticks[0] == tick and s.ticks[7] == 7 * M + tick
+
+
+def test_exclusive_rule_on_a_tick_boundary():
+    s = sched(ChannelSpec(Constant(0.005), arrival="exclusive"))
+    assert s.ticks[0] == 6  # arrives at t = 5 ms exactly: taken at the next tick
+    s = sched(ChannelSpec(Constant(0.005), arrival="inclusive"))
+    assert s.ticks[0] == 5
+
+
+def test_trace_replay(tmp_path):
+    f = tmp_path / "trace.txt"
+    f.write_text("# delays in s\n0.01\n0.02\nnan\n0.03\n")
+    s = sched(ChannelSpec(Trace(path=str(f))))
+    sent = np.arange(K) * M * KEY_ONE
+    d = (s.keys - sent) / KEY_ONE * H
+    lost = s.keys < 0
+    assert lost.sum() == K // 4
+    vals = np.round(d[~lost], 9)
+    assert set(vals) == {0.01, 0.02, 0.03}
+
+
+def test_same_seed_same_schedule_other_seed_differs():
+    a, b, c = (sched(ChannelSpec(Uniform(0, 0.1), 0.1), seed=s) for s in (9, 9, 10))
+    assert np.array_equal(a.keys, b.keys) and not np.array_equal(a.keys, c.keys)
+
+
+@pytest.mark.parametrize("make,name", [
+    (lambda: Uniform(0.1, 0.05), "delay bounds"),
+    (lambda: Uniform(-0.01, 0.05), "delay lower bound"),
+    (lambda: ChannelSpec(Uniform(0, 0.1), 1.2), "drop_probability"),
+    (lambda: ChannelSpec(Uniform(0, 0.1), -0.1), "drop_probability"),
+    (lambda: Trace([]), "delay trace"),
+    (lambda: Trace(path="/nonexistent/trace.txt"), "delay trace file"),
+    (lambda: delay.parse("uniform:a:b"), "delay"),
+    (lambda: delay.parse("pareto:1:2"), "delay kind"),
+    (lambda: ChannelSpec(arrival="sometimes"), "arrival"),
+], ids=["inverted", "negative", "drop>1", "drop<0", "empty-trace", "unreadable-trace", "parse", "kind",
+        "arrival"])
+def test_bad_network_input(make, name):
+    with pytest.raises(NCSValueError) as ei:
+        make()
+    assert name in str(ei.value) and "expected" in str(ei.value)
+
+
+def test_unparsable_trace_file(tmp_path):
+    f = tmp_path / "bad.txt"
+    f.write_text("0.01\nabc\n")
+    with pytest.raises(NCSValueError, match="line 2"):
+        Trace(path=str(f))
+
+
+def test_network_dict_round_trip():
+    n = NetworkSpec.paper()
+    assert NetworkSpec.from_dict(n.to_dict()) == n
+    with pytest.raises(NCSValueError, match="keys"):
+        NetworkSpec.from_dict({"sc": {}, "xx": {}})

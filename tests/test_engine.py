@@ -1,0 +1,159 @@
+"""The compiled engine against the packet-level reference loop, determinism, convergence, input."""
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+
+from ncs_controller import OustaloupOptions
+from ncs_core import TimeGrid
+from ncs_core.errors import NCSValueError
+from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, simulate
+from ncs_engine.reference import simulate_reference
+from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, Uniform
+
+PID_P1 = [2.598099, 1.329863, 0.049072]        # Table 2, DE/rand/1
+FOPID_P1 = [2.253134, 1.849129, 0.458813, 0.986248, 0.567254]  # Table 3, GA
+FOPID_P2 = [0.401094, 0.478495, 4.220372, 0.734643, 0.468884]  # Table 4, DE/best/1 with jitter
+SHORT = TimeGrid(0.01, 0.001, 8.0)
+
+CASES = {
+    "P1-pid-paper-net": (LoopSpec.paper("P1"), PID_P1),
+    "P1-fopid-paper-net": (LoopSpec.paper("P1"), FOPID_P1),
+    "P2-fopid-paper-net": (LoopSpec.paper("P2"), FOPID_P2),
+    "P1-no-tso": (LoopSpec.paper("P1").replace(network=NetworkSpec.paper(tso_buffer=False)), PID_P1),
+    "P1-inclusive-gamma": (LoopSpec.paper("P1").replace(network=NetworkSpec.symmetric(
+        ChannelSpec(Gamma(2.0, 0.02, 0.0, 0.1), 0.05, arrival="inclusive"))), FOPID_P1),
+    "delay-dominated-dense-plant": (LoopSpec.paper("delay_dominated"), [0.4375, 0.5755, 0.0]),
+    "lag-dominated-4-states": (LoopSpec.paper("lag_dominated"), [1.2543, 1.2012, 0.0, 0.99, 0.0]),
+    "P1-disturbance-tustin-direct": (LoopSpec.paper("P1").replace(
+        disturbance=Disturbance(1.0, 4.0), controller=ControllerOptions(fractional="direct", method="tustin")),
+        FOPID_P1),
+    "P1-fractional-delay-isco-applied": (LoopSpec.paper("P1").replace(
+        plant=LoopSpec.paper("P1").plant.__class__([1.0], [1.0, -1.0], 0.2004),
+        cost=CostSpec(isco_signal="applied")), PID_P1),
+    "P1-dense-controller-lam2": (LoopSpec.paper("P1"), [2.5, 0.2, 0.05, 2.0, 1.0]),
+    "P1-diverging": (LoopSpec.paper("P1"), [0.5, 0.1, 0.0]),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_kernel_equals_reference_loop(name):
+    """Same seeds: J (and every metric) within 1e-9 relative, packet counts identical.
+
+    The reference loop steps the plant, controller, relay and receiver objects packet by packet;
+    the kernel precomputes the schedule: the two share only the model objects.
+    """
+    loop, x = CASES[name]
+    loop = loop.replace(grid=SHORT)
+    seeds = [0, 1, 2**40 + 3]
+    a = simulate(loop, x, seeds, record=True)
+    b = simulate_reference(loop, x, seeds, record=True)
+    assert np.array_equal(a.counts, b.counts)
+    both = np.isfinite(a.metrics) & np.isfinite(b.metrics)
+    assert np.array_equal(np.isfinite(a.metrics), np.isfinite(b.metrics))
+    assert np.allclose(a.metrics[both], b.metrics[both], rtol=1e-9, atol=0)
+    assert np.allclose(a.y, b.y, rtol=1e-9, atol=1e-12, equal_nan=True)
+    assert np.allclose(a.u_applied, b.u_applied, rtol=1e-9, atol=1e-12, equal_nan=True)
+
+
+def test_diverging_run_is_penalised_early():
+    b = simulate(LoopSpec.paper("P1"), [0.5, 0.1, 0.0], range(3))
+    assert b.diverged.all()
+    t = b.metric("t_diverged")
+    assert np.all((t > 0) & (t < 40.0))
+    assert np.allclose(b.J, 1e5 * (2 - t / 40.0))
+
+
+def test_same_seed_same_trajectory_whatever_the_batch():
+    loop = LoopSpec.paper("P1")
+    params = np.array([PID_P1 + [1.0, 1.0], FOPID_P1[:3] + [0.9, 1.0], FOPID_P1] * 7)
+    seeds = np.arange(21) * 7919
+    full = simulate(loop, params, seeds, record=True)
+    perm = np.random.default_rng(0).permutation(21)
+    shuffled = simulate(loop, params[perm], seeds[perm], record=True)
+    assert np.array_equal(full.metrics[perm], shuffled.metrics)
+    assert np.array_equal(full.y[perm], shuffled.y, equal_nan=True)
+    single = simulate(loop, params[5], seeds[5], record=True)
+    assert np.array_equal(single.metrics[0], full.metrics[5])
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one_thread = simulate(loop, params, seeds)
+    finally:
+        numba.set_num_threads(old)
+    assert np.array_equal(one_thread.metrics, full.metrics)
+
+
+def test_j_converges_as_the_plant_grid_is_refined():
+    """First-order convergence in h (the arrival rule quantises to one tick): each halving of h
+    roughly halves the change in mean J. Measured: 0.032, 0.016, 0.0078 (no network)."""
+    x = [2.688684627, 1.486143944, 0.045784858]
+    Js = []
+    for h in (0.002, 0.001, 0.0005, 0.00025):
+        loop = LoopSpec.paper("P1", network=False).replace(grid=TimeGrid(0.01, h, 40.0))
+        Js.append(simulate(loop, x, 0).J[0])
+    d = np.abs(np.diff(Js))
+    assert np.all(d[1:] / d[:-1] < 0.6) and np.all(d[1:] / d[:-1] > 0.4)
+    assert d[-1] < 0.01
+
+
+def test_no_network_counts_every_packet_delivered():
+    b = simulate(LoopSpec.paper("P1", network=False), PID_P1, 0)
+    assert b.summary()["sc_counts"] == {"sent": 4000, "dropped": 0, "discarded": 0, "delivered": 4000,
+                                        "in_flight": 0}
+
+
+def test_paper_network_counts():
+    b = simulate(LoopSpec.paper("P1"), PID_P1, range(50))
+    for p in ("sc", "ca"):
+        c = b.path_counts(p)
+        assert np.all(c["sent"] == c["dropped"] + c["discarded"] + c["delivered"] + c["in_flight"])
+        assert c["dropped"].sum() / c["sent"].sum() == pytest.approx(0.1, abs=0.005)
+
+
+def test_result_carries_what_a_plot_needs():
+    b = simulate(LoopSpec.paper("P1"), PID_P1, range(3), record=True)
+    assert b.t.shape == (4001,) and b.y.shape == (3, 4001) and b.u.shape == (3, 4000)
+    assert b.u_applied.shape == (3, 4000)
+    assert b.y[:, -1] == pytest.approx(1.0, abs=0.05)
+
+
+def test_split_fopid_has_no_steady_state_error_direct_has():
+    """Over a long horizon (400 s) the split realisation's error decays to zero (measured 5e-7);
+    the band-limited one settles at a finite offset (measured 0.0104)."""
+    loop = LoopSpec.paper("P1", network=False).replace(grid=TimeGrid(0.01, 0.001, 400.0))
+    x = [2.5, 1.5, 0.2, 0.9, 0.8]
+    e_split = abs(1 - simulate(loop, x, 0, record=True).y[0, -1])
+    direct = loop.replace(controller=ControllerOptions(fractional="direct"))
+    e_direct = abs(1 - simulate(direct, x, 0, record=True).y[0, -1])
+    assert e_split < 1e-5 and e_direct > 5e-3
+
+
+def test_trace_delay_runs(tmp_path):
+    f = tmp_path / "d.txt"
+    f.write_text("\n".join(str(v) for v in np.linspace(0, 0.08, 17)))
+    loop = LoopSpec.paper("P1").replace(network=NetworkSpec.symmetric(ChannelSpec(Trace(path=str(f)), 0.1)))
+    b = simulate(loop, PID_P1, range(4))
+    assert np.all(np.isfinite(b.J)) and len(set(b.J)) == 4
+
+
+@pytest.mark.parametrize("make,name", [
+    (lambda: TimeGrid(0.0, 0.001, 40.0), "Ts"),
+    (lambda: TimeGrid(0.01, 0.003, 40.0), "Ts"),
+    (lambda: TimeGrid(0.01, 0.001, 40.005), "horizon"),
+    (lambda: TimeGrid(0.01, 0.001, -1.0), "horizon"),
+    (lambda: simulate(LoopSpec.paper("P1"), [1, 2], 0), "params"),
+    (lambda: simulate(LoopSpec.paper("P1"), [1, 2, float("nan")], 0), "params"),
+    (lambda: simulate(LoopSpec.paper("P1"), [1, -2, 3], 0), "Ki"),
+    (lambda: simulate(LoopSpec.paper("P1"), [1, 2, 3, 2.5, 1], 0), "lambda"),
+    (lambda: simulate(LoopSpec.paper("P1"), [[1, 2, 3]] * 3, [1, 2]), "seeds"),
+    (lambda: simulate(LoopSpec.paper("P1"), [1, 2, 3], [-1]), "seeds"),
+    (lambda: CostSpec(isco_signal="u"), "isco_signal"),
+    (lambda: OustaloupOptions(wb=1.0, wh=0.5), "oustaloup band"),
+], ids=["Ts<=0", "Ts-not-multiple-of-h", "T-not-multiple", "T<0", "params-len", "params-nan", "gain<0",
+        "order>2", "seed-count", "seed<0", "isco", "band"])
+def test_bad_input(make, name):
+    with pytest.raises(NCSValueError) as ei:
+        make()
+    assert name in str(ei.value) and "expected" in str(ei.value)
