@@ -44,23 +44,24 @@ def _run_group(grp, seeds,
     keys = np.empty(K, np.int64)
     order = np.empty(K, np.int64)
     cnt = np.zeros(5, np.int64)
-    sc_t = np.empty((G, K + 1), np.int64)
-    sc_qi = np.empty((G, K + 1), np.int64)
-    ca_t = np.empty((G, K + 1), np.int64)
-    ca_qi = np.empty((G, K + 1), np.int64)
+    # lane index last everywhere: the lanes of one instant share cache lines
+    sc_t = np.empty((K + 1, G), np.int64)
+    sc_qi = np.empty((K + 1, G), np.int64)
+    ca_t = np.empty((K + 1, G), np.int64)
+    ca_qi = np.empty((K + 1, G), np.int64)
     n_ca = np.zeros(G, np.int64)
     for a in range(G):
         if a >= gl:
-            sc_t[a, 0] = BIG
-            ca_t[a, 0] = BIG
+            sc_t[0, a] = BIG
+            ca_t[0, a] = BIG
             continue
         lane = l0 + a
         packet_arrivals(seeds[lane], sc_stream, K, m, h, sc_thr, sc_q, sc_tr, keys)
-        receiver_events(keys, K, n_ticks, sc_tso, sc_ex, sc_t[a], sc_qi[a], cnt, order)
+        receiver_events(keys, K, n_ticks, sc_tso, sc_ex, sc_t[:, a], sc_qi[:, a], cnt, order)
         for i in range(5):
             counts[lane, 0, i] = cnt[i]
         packet_arrivals(seeds[lane], ca_stream, K, m, h, ca_thr, ca_q, ca_tr, keys)
-        n_ca[a] = receiver_events(keys, K, n_ticks, ca_tso, ca_ex, ca_t[a], ca_qi[a], cnt, order)
+        n_ca[a] = receiver_events(keys, K, n_ticks, ca_tso, ca_ex, ca_t[:, a], ca_qi[:, a], cnt, order)
         for i in range(5):
             counts[lane, 1, i] = cnt[i]
 
@@ -69,8 +70,8 @@ def _run_group(grp, seeds,
     xn = np.zeros((nx, G))
     xc = np.zeros((nc, G))
     xcn = np.zeros(nc)
-    ys = np.zeros((G, K + 1))
-    uc = np.zeros((G, K))
+    ys = np.zeros((K + 1, G))
+    uc = np.zeros((K, G))
     vt = np.zeros((m, G))
     v_prev = np.zeros(G)
     ua_eff = np.zeros(G)
@@ -101,15 +102,15 @@ def _run_group(grp, seeds,
                     xc[i, a] = 0.0
                 v_prev[a] = 0.0
                 ua_eff[a] = 0.0
-            ys[a, k] = y
+            ys[k, a] = y
             # 2. controller on the newest held measurement
             lane = l0 + a
-            while sc_t[a, p_sc[a]] <= j0:
-                held[a] = sc_qi[a, p_sc[a]]
+            while sc_t[p_sc[a], a] <= j0:
+                held[a] = sc_qi[p_sc[a], a]
                 p_sc[a] += 1
             u = 0.0
             if alive[a]:
-                e = r - (ys[a, held[a]] if held[a] >= 0 else 0.0)
+                e = r - (ys[held[a], a] if held[a] >= 0 else 0.0)
                 u = Dd[lane] * e
                 for i in range(nc):
                     u += Cd[lane, i] * xc[i, a]
@@ -124,16 +125,16 @@ def _run_group(grp, seeds,
                         xcn[i] = acc + Bd[lane, i] * e
                     for i in range(nc):
                         xc[i, a] = xcn[i]
-            uc[a, k] = u
+            uc[k, a] = u
             s_isco[a] += u * u
             # 3. actuator: the plant input of every tick of this period (held value, then the
             #    changes that land inside the period; all shifted by the transport delay d)
             cur = ua_eff[a] if alive[a] else 0.0
             for i in range(m):
                 vt[i, a] = cur
-            while ca_t[a, p_ca[a]] + d < j0 + m:
-                off = ca_t[a, p_ca[a]] + d - j0
-                ua_eff[a] = uc[a, ca_qi[a, p_ca[a]]]
+            while ca_t[p_ca[a], a] + d < j0 + m:
+                off = ca_t[p_ca[a], a] + d - j0
+                ua_eff[a] = uc[ca_qi[p_ca[a], a], a]
                 p_ca[a] += 1
                 cur = ua_eff[a] if alive[a] else 0.0
                 for i in range(off, m):
@@ -200,16 +201,16 @@ def _run_group(grp, seeds,
             y = Dp * v_prev[a]
             for i in range(nx):
                 y += Cp[i] * x[i, a]
-            ys[a, K] = y
+            ys[K, a] = y
             eN = r - y
-            e0 = r - ys[a, 0]
+            e0 = r - ys[0, a]
             itae = h * (s_itae[a] + 0.5 * TN * abs(eN))
             if isco_applied:
                 isco = 0.0
                 for i in range(n_ca[a]):
-                    t1 = ca_t[a, i + 1] if i + 1 < n_ca[a] else n_ticks
-                    uq = uc[a, ca_qi[a, i]]
-                    isco += uq * uq * (t1 - ca_t[a, i])
+                    t1 = ca_t[i + 1, a] if i + 1 < n_ca[a] else n_ticks
+                    uq = uc[ca_qi[i, a], a]
+                    isco += uq * uq * (t1 - ca_t[i, a])
                 isco *= h
             else:
                 isco = s_isco[a] * Ts
@@ -235,14 +236,14 @@ def _run_group(grp, seeds,
             p = 0
             uav = 0.0
             for k in range(K):
-                while ca_t[a, p] <= k * m:
-                    uav = uc[a, ca_qi[a, p]]
+                while ca_t[p, a] <= k * m:
+                    uav = uc[ca_qi[p, a], a]
                     p += 1
                 ok = k < k_end
-                rec_y[lane, k] = ys[a, k] if ok else np.nan
-                rec_u[lane, k] = uc[a, k] if ok else np.nan
+                rec_y[lane, k] = ys[k, a] if ok else np.nan
+                rec_u[lane, k] = uc[k, a] if ok else np.nan
                 rec_ua[lane, k] = uav if ok else np.nan
-            rec_y[lane, K] = ys[a, K] if alive[a] else np.nan
+            rec_y[lane, K] = ys[K, a] if alive[a] else np.nan
 
 
 @njit(cache=True, parallel=True)
