@@ -148,6 +148,83 @@ class FOPID:
             sys = series(sys, self._ou(g))
         return sys
 
+    # ---- the same realisation as products of first-order factors (zeros, poles as corner
+    # ---- frequencies: a factor (s + z) / (s + p)); used for the fast partial-fraction form.
+    def _ou_zpk(self, gamma: float) -> tuple[list, list, float]:
+        o = self.oustaloup
+        f = OustaloupFilter(gamma, o.N, o.wb, o.wh)
+        zs, ps = list(f.zeros), list(f.poles)
+        for z in list(zs):
+            for p in ps:
+                if abs(z - p) <= 1e-12 * max(z, p):
+                    zs.remove(z)
+                    ps.remove(p)
+                    break
+        return zs, ps, f.gain
+
+    def _part_zpk(self, which: str) -> tuple[list, list, float]:
+        zs: list = []
+        ps: list = []
+        k = 1.0
+        if which == "I":
+            lam = self.lam
+            if lam == 0.0:
+                return zs, ps, k
+            if self.fractional == "split":
+                n = math.ceil(lam - 1e-12)
+                ps += [0.0] * n
+                rem = n - lam
+                pieces = [rem] if rem > 1e-12 else []
+            else:
+                pieces = [-lam] if lam <= 1.0 else [-1.0, 1.0 - lam]
+        else:
+            mu = self.mu
+            if mu == 0.0:
+                return zs, ps, k
+            if self.fractional == "split":
+                n = math.floor(mu + 1e-12)
+                zs += [0.0] * n
+                ps += [self.wf] * n
+                k *= self.wf ** n
+                rem = mu - n
+                pieces = [rem] if rem > 1e-12 else []
+            else:
+                pieces = [mu] if mu <= 1.0 else [1.0, mu - 1.0]
+        for g in pieces:
+            z2, p2, k2 = self._ou_zpk(g)
+            zs += z2
+            ps += p2
+            k *= k2
+        return zs, ps, k
+
+    def partial_fractions(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """``C(s) = d + sum_k r_k / (s + p_k)`` when every pole is simple; ``None`` otherwise."""
+        d = self.Kp
+        res: list[float] = []
+        poles: list[float] = []
+        for gain, which in ((self.Ki, "I"), (self.Kd, "D")):
+            if gain == 0.0:
+                continue
+            zs, ps, k = self._part_zpk(which)
+            k *= gain
+            z = np.array(zs)
+            p = np.array(ps)
+            if p.size == 0:
+                d += k
+                continue
+            if p.size > 1:
+                ps_ = np.sort(p)
+                if np.any(np.diff(ps_) <= 1e-6 * np.maximum(ps_[1:], 1e-9)):
+                    return None  # repeated (or nearly repeated) poles: state-space path
+            if z.size == p.size:  # biproper: k * prod(s+z)/prod(s+p) = k + strictly proper rest
+                d += k
+            num = k * np.prod(z[None, :] - p[:, None], axis=1) if z.size else np.full(p.size, k)
+            diff = p[None, :] - p[:, None]
+            np.fill_diagonal(diff, 1.0)
+            res.extend(num / np.prod(diff, axis=1))
+            poles.extend(p)
+        return d, np.array(res), np.array(poles)
+
     def state_space(self) -> StateSpace:
         """Continuous realisation of the whole controller (error in, command out)."""
         parts = [gain(self.Kp)]
@@ -188,6 +265,9 @@ class DiscreteController:
     def from_fopid(cls, c: FOPID, Ts: float, method: str = "zoh") -> "DiscreteController":
         Ts = v.positive("Ts", Ts)
         v.choice("discretisation method", method, ("zoh", "tustin"))
+        pf = c.partial_fractions()
+        if pf is not None:
+            return cls._from_partial_fractions(*pf, Ts, method)
         ss = c.state_space()
         m = ss.modal()
         modal = m is not None
@@ -196,7 +276,14 @@ class DiscreteController:
         n = ss.n
         if n == 0:
             return cls(np.zeros((0, 0)), np.zeros(0), np.zeros(0), ss.D, Ts, True)
-        if method == "zoh":
+        if method == "zoh" and modal:
+            lam = np.diag(ss.A)
+            ad = np.exp(lam * Ts)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                g = np.where(np.abs(lam * Ts) < 1e-12, Ts, np.expm1(lam * Ts) / lam)
+            Ad, Bd = np.diag(ad), g * ss.B
+            Cd, Dd = ss.C.copy(), ss.D
+        elif method == "zoh":
             Ad, Bd = zoh_integral(ss.A, ss.B, Ts)
             Cd, Dd = ss.C.copy(), ss.D
         else:  # bilinear (scipy.signal.cont2discrete's "bilinear" form)
@@ -208,6 +295,23 @@ class DiscreteController:
         if modal:
             Ad = np.diag(np.diag(Ad))
         return cls(np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), np.ascontiguousarray(Cd), float(Dd), Ts, modal)
+
+    @classmethod
+    def _from_partial_fractions(cls, d: float, r: np.ndarray, p: np.ndarray, Ts: float,
+                                method: str) -> "DiscreteController":
+        """Each mode r/(s+p) discretised on its own: exact ZOH or bilinear, state x, output x."""
+        if method == "zoh":
+            a = np.exp(-p * Ts)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                g = np.where(p * Ts < 1e-12, Ts, -np.expm1(-p * Ts) / p)
+            b = r * g
+            dd = d
+        else:
+            a = (2.0 - p * Ts) / (2.0 + p * Ts)
+            beta = r * Ts / (2.0 + p * Ts)
+            b = beta * (1.0 + a)
+            dd = d + float(np.sum(beta))
+        return cls(np.diag(a), np.ascontiguousarray(b), np.ones(p.size), float(dd), Ts, True)
 
     def simulator(self, n_lanes: int) -> "ControllerBank":
         return ControllerBank([self] * n_lanes)
