@@ -8,7 +8,7 @@ cd "$root"
 py="${PYTHON:-python3}"
 venv="$root/.venv"
 stamp="$venv/.ncs-setup-stamp"
-want="$(cat requirements.txt src/*/setup.py src/*/package.xml | sha256sum | cut -d' ' -f1)"
+want="$( (cat requirements.txt src/*/setup.py src/*/package.xml; ls src/*/*/__init__.py) | sha256sum | cut -d" " -f1)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x "$venv/bin/ncs" ]; then
   exit 0
 fi

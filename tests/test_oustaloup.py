@@ -111,3 +111,24 @@ def test_bad_discretisation():
         FOPID.pid(1, 1, 1).discretise(0.0)
     with pytest.raises(NCSValueError, match="method"):
         FOPID.pid(1, 1, 1).discretise(0.01, "euler")
+
+
+@pytest.mark.parametrize("x", [[2.5, 1.5, 0.2, 0.99, 0.77], [2.5, 1.5, 0.2, 1, 1], [1, 1, 1, 1.4, 1.6],
+                               [1, 1, 0.1, 2, 0.5], [2, 0.3, 0.1, 1.99, 1.2], [1, 1, 0.1, 0, 0]], ids=str)
+@pytest.mark.parametrize("mode", ["split", "direct"])
+@pytest.mark.parametrize("method", ["zoh", "tustin"])
+def test_fast_realisation_equals_state_space_path(x, mode, method, monkeypatch):
+    """The partial-fraction (per-mode) discretisation equals the generic state-space one:
+    discrete frequency responses agree to 1e-8 relative from 1e-3 rad/s to 0.9 Nyquist."""
+    from ncs_controller.fopid import DiscreteController
+    c = FOPID(*x, fractional=mode)
+    fast = c.discretise(0.01, method)
+    monkeypatch.setattr(FOPID, "partial_fractions", lambda self: None)
+    slow = DiscreteController.from_fopid(c, 0.01, method)
+    z = np.exp(1j * np.logspace(-3, np.log10(0.9 * np.pi / 0.01), 30) * 0.01)
+
+    def H(d):
+        return np.array([(d.Cd @ np.linalg.solve(zz * np.eye(d.n) - d.Ad, d.Bd) if d.n else 0.0) + d.Dd for zz in z])
+    assert np.allclose(H(fast), H(slow), rtol=1e-8)
+    # O(n) form except for a repeated pole off the origin (direct mode, lambda = 2: two lags at wb)
+    assert fast.modal or (mode == "direct" and x[3] == 2)

@@ -197,33 +197,52 @@ class FOPID:
             k *= k2
         return zs, ps, k
 
-    def partial_fractions(self) -> tuple[float, np.ndarray, np.ndarray] | None:
-        """``C(s) = d + sum_k r_k / (s + p_k)`` when every pole is simple; ``None`` otherwise."""
+    def partial_fractions(self) -> tuple[float, np.ndarray, np.ndarray, float] | None:
+        """``C(s) = d + sum_k r_k / (s + p_k) + a2 / s^2`` when every other pole is simple.
+
+        The double pole at 0 arises from ``1/s^lambda`` with ``lambda > 1`` in split mode; any other
+        repeated pole returns ``None`` (the dense state-space path then realises the controller).
+        """
         d = self.Kp
         res: list[float] = []
         poles: list[float] = []
+        a2 = 0.0
         for gain, which in ((self.Ki, "I"), (self.Kd, "D")):
             if gain == 0.0:
                 continue
             zs, ps, k = self._part_zpk(which)
             k *= gain
+            n0 = sum(1 for q in ps if q == 0.0)
+            double = which == "I" and n0 == 2
+            if double:
+                ps = [q for q in ps if q != 0.0]
             z = np.array(zs)
             p = np.array(ps)
-            if p.size == 0:
-                d += k
-                continue
             if p.size > 1:
                 ps_ = np.sort(p)
                 if np.any(np.diff(ps_) <= 1e-6 * np.maximum(ps_[1:], 1e-9)):
                     return None  # repeated (or nearly repeated) poles: state-space path
-            if z.size == p.size:  # biproper: k * prod(s+z)/prod(s+p) = k + strictly proper rest
-                d += k
-            num = k * np.prod(z[None, :] - p[:, None], axis=1) if z.size else np.full(p.size, k)
-            diff = p[None, :] - p[:, None]
-            np.fill_diagonal(diff, 1.0)
-            res.extend(num / np.prod(diff, axis=1))
+            if p.size == 0:
+                k0, rho = k, np.zeros(0)
+            else:
+                num = k * np.prod(z[None, :] - p[:, None], axis=1) if z.size else np.full(p.size, k)
+                diff = p[None, :] - p[:, None]
+                np.fill_diagonal(diff, 1.0)
+                rho = num / np.prod(diff, axis=1)
+                k0 = k if z.size == p.size else 0.0
+            if not double:
+                d += k0
+                res.extend(rho)
+                poles.extend(p)
+                continue
+            # (k0 + sum rho/(s+p)) / s^2 = a2/s^2 + a1/s + sum rho/p^2 /(s+p)
+            a2 += k0 + float(np.sum(rho / p)) if p.size else k0
+            a1 = -float(np.sum(rho / p ** 2)) if p.size else 0.0
+            res.extend(rho / p ** 2 if p.size else [])
             poles.extend(p)
-        return d, np.array(res), np.array(poles)
+            res.append(a1)
+            poles.append(0.0)
+        return d, np.array(res), np.array(poles), a2
 
     def state_space(self) -> StateSpace:
         """Continuous realisation of the whole controller (error in, command out)."""
@@ -248,7 +267,11 @@ class FOPID:
 
 @dataclass(frozen=True, eq=False)
 class DiscreteController:
-    """``u[k] = Cd x[k] + Dd e[k]``, ``x[k+1] = Ad x[k] + Bd e[k]``; ``modal`` when Ad is diagonal."""
+    """``u[k] = Cd x[k] + Dd e[k]``, ``x[k+1] = Ad x[k] + Bd e[k]``.
+
+    ``modal``: ``Ad`` is lower bidiagonal (diagonal modes, plus the coupling of a double
+    integrator), so a step costs O(n); otherwise ``Ad`` is dense.
+    """
 
     Ad: np.ndarray
     Bd: np.ndarray
@@ -267,7 +290,7 @@ class DiscreteController:
         v.choice("discretisation method", method, ("zoh", "tustin"))
         pf = c.partial_fractions()
         if pf is not None:
-            return cls._from_partial_fractions(*pf, Ts, method)
+            return cls._from_partial_fractions(*pf, Ts=Ts, method=method)
         ss = c.state_space()
         m = ss.modal()
         modal = m is not None
@@ -297,21 +320,51 @@ class DiscreteController:
         return cls(np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), np.ascontiguousarray(Cd), float(Dd), Ts, modal)
 
     @classmethod
-    def _from_partial_fractions(cls, d: float, r: np.ndarray, p: np.ndarray, Ts: float,
+    def _from_partial_fractions(cls, d: float, r: np.ndarray, p: np.ndarray, a2: float = 0.0, *, Ts: float,
                                 method: str) -> "DiscreteController":
-        """Each mode r/(s+p) discretised on its own: exact ZOH or bilinear, state x, output x."""
+        """Each mode r/(s+p) discretised on its own (exact ZOH or bilinear): state x, output x.
+
+        A double integrator ``a2/s^2`` (with the pole-0 mode's residue) becomes a 2-state chain
+        ``x0' = e``, ``x1' = x0`` placed last, so ``Ad`` is lower bidiagonal.
+        """
+        chain = a2 != 0.0
+        r0 = 0.0
+        if chain:
+            i0 = np.flatnonzero(p == 0.0)
+            r0 = float(np.sum(r[i0]))
+            keep = p != 0.0
+            r, p = r[keep], p[keep]
         if method == "zoh":
             a = np.exp(-p * Ts)
             with np.errstate(divide="ignore", invalid="ignore"):
                 g = np.where(p * Ts < 1e-12, Ts, -np.expm1(-p * Ts) / p)
             b = r * g
+            c = np.ones(p.size)
             dd = d
         else:
             a = (2.0 - p * Ts) / (2.0 + p * Ts)
             beta = r * Ts / (2.0 + p * Ts)
             b = beta * (1.0 + a)
+            c = np.ones(p.size)
             dd = d + float(np.sum(beta))
-        return cls(np.diag(a), np.ascontiguousarray(b), np.ones(p.size), float(dd), Ts, True)
+        n = p.size + (2 if chain else 0)
+        Ad = np.zeros((n, n))
+        Ad[np.arange(p.size), np.arange(p.size)] = a
+        Bd = np.zeros(n)
+        Bd[:p.size] = b
+        Cd = np.zeros(n)
+        Cd[:p.size] = c
+        if chain:  # exact for both: ZOH and bilinear agree on a double integrator's state update
+            i = p.size
+            Ad[i, i] = Ad[i + 1, i + 1] = 1.0
+            Ad[i + 1, i] = Ts
+            Bd[i], Bd[i + 1] = Ts, 0.5 * Ts * Ts
+            if method == "zoh":
+                Cd[i], Cd[i + 1] = r0, a2
+            else:
+                Cd[i], Cd[i + 1] = r0 + 0.5 * Ts * a2, a2
+                dd += 0.5 * (r0 * Ts + a2 * 0.5 * Ts * Ts)
+        return cls(Ad, Bd, Cd, float(dd), Ts, True)
 
     def simulator(self, n_lanes: int) -> "ControllerBank":
         return ControllerBank([self] * n_lanes)
@@ -335,7 +388,7 @@ class ControllerBank:
             self.Ad[i, :c.n, :c.n] = c.Ad
             self.Bd[i, :c.n] = c.Bd
             self.Cd[i, :c.n] = c.Cd
-        self.all_modal = all(c.modal for c in self.ctrls)
+        self.all_modal = all(c.modal and not np.any(np.diag(c.Ad, -1)) for c in self.ctrls)
         self.ad = np.einsum("lii->li", self.Ad).copy()
         self.x = np.zeros((L, n))
 

@@ -114,9 +114,11 @@ def _run_group(grp, seeds,
                 u = Dd[lane] * e
                 for i in range(nc):
                     u += Cd[lane, i] * xc[i, a]
-                if c_modal[lane]:
-                    for i in range(nc):
-                        xc[i, a] = Ad[lane, i, i] * xc[i, a] + Bd[lane, i] * e
+                if c_modal[lane]:  # lower bidiagonal: update from the last state down
+                    for i in range(nc - 1, 0, -1):
+                        xc[i, a] = Ad[lane, i, i] * xc[i, a] + Ad[lane, i, i - 1] * xc[i - 1, a] + Bd[lane, i] * e
+                    if nc > 0:
+                        xc[0, a] = Ad[lane, 0, 0] * xc[0, a] + Bd[lane, 0] * e
                 else:
                     for i in range(nc):
                         acc = 0.0

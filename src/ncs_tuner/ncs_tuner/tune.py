@@ -1,0 +1,181 @@
+"""``tune``: a thin public function over the solvers, with honest re-evaluation of the winner."""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ncs_core import validate as v
+from ncs_engine import mean_ci
+
+from .de import DESolver
+from .ga import GASolver
+from .problem import TuningProblem
+from .solver import Solver, TuneResult
+from .strategies import STRATEGIES
+
+ALGORITHMS = tuple(STRATEGIES) + ("GA", "scipy")
+
+_ALIASES = {
+    "de/rand/1": "DE/rand/1", "rand1": "DE/rand/1",
+    "de/local-to-best/1": "DE/local-to-best/1", "local-to-best": "DE/local-to-best/1",
+    "de/best/1/jitter": "DE/best/1 with jitter", "best1-jitter": "DE/best/1 with jitter",
+    "de/rand/1/dither-vector": "DE/rand/1 with per-vector-dither", "dither-vector": "DE/rand/1 with per-vector-dither",
+    "de/rand/1/dither-generation": "DE/rand/1 with per-generation-dither",
+    "dither-generation": "DE/rand/1 with per-generation-dither",
+    "ga": "GA", "scipy": "scipy", "scipy-de": "scipy",
+}
+
+
+def algorithm_name(name: str) -> str:
+    """Canonical name of an algorithm (accepts the paper's names and short aliases)."""
+    if name in ALGORITHMS:
+        return name
+    key = name.lower()
+    if key in _ALIASES:
+        return _ALIASES[key]
+    raise v.NCSValueError("algorithm", "one of " + ", ".join(repr(a) for a in ALGORITHMS) +
+                          " (or " + ", ".join(sorted(_ALIASES)) + ")", name)
+
+
+@dataclass
+class TuneReport:
+    """A search's result plus the winner and runners-up re-evaluated on fresh seeds."""
+
+    result: TuneResult
+    reeval_x: np.ndarray
+    reeval_J: np.ndarray                # (k, n_seeds)
+    n_seeds: int
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def best_index(self) -> int:
+        """Index (into reeval_x) of the lowest re-evaluated mean J."""
+        return int(np.argmin(self.reeval_J.mean(axis=1)))
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.reeval_x[self.best_index]
+
+    def J(self, i: int | None = None) -> tuple[float, float, float]:
+        """Re-evaluated mean J and 95% CI of candidate ``i`` (default: the chosen one)."""
+        return mean_ci(self.reeval_J[self.best_index if i is None else i])
+
+    def to_dict(self) -> dict:
+        mu, lo, hi = self.J()
+        r = self.result
+        return {"algorithm": r.algorithm, "x": self.x.tolist(), "J_reeval": mu, "J_reeval_ci": [lo, hi],
+                "x_search": r.x.tolist(), "J_search": r.fun,
+                "J_search_winner_reeval": float(self.reeval_J[0].mean()),
+                "runners_up": [{"x": x.tolist(), "J_reeval": float(j.mean())}
+                               for x, j in zip(self.reeval_x, self.reeval_J)],
+                "nfev": r.nfev, "nit": r.nit, "episodes": r.episodes, "seconds": r.seconds,
+                "reeval_seeds": self.n_seeds, "history": r.history, **self.extra}
+
+
+def progress_printer(stream=sys.stderr, every: int = 10) -> Callable[[Solver], None]:
+    """A callback printing generation, best J, evaluations per second and time left."""
+    def cb(s: Solver) -> None:
+        if s.gen % every and not s.done:
+            return
+        el = s.elapsed
+        rate = s.nfev / el if el > 0 else float("nan")
+        left = (s.generations - s.gen) * (el / max(s.gen, 1))
+        print(f"  gen {s.gen:4d}/{s.generations}  best J {s.fit.min():10.4f}  {rate:7.0f} evals/s  "
+              f"{left:6.1f} s left", file=stream, flush=True)
+    return cb
+
+
+def make_solver(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int = 20,
+                generations: int = 200, F: float = 0.85, CR: float = 0.5, seed: int = 0,
+                callback=None, checkpoint: str | Path | None = None, elite: int = 2,
+                crossover_fraction: float = 0.8) -> Solver:
+    name = algorithm_name(algorithm)
+    common = dict(pop_size=pop_size, generations=generations, rng=np.random.default_rng(seed),
+                  callback=callback, checkpoint=checkpoint)
+    if name == "GA":
+        return GASolver(problem, elite=elite, crossover_fraction=crossover_fraction, **common)
+    if name == "scipy":
+        raise v.NCSValueError("algorithm", "a solver of this package (use scipy_baseline for 'scipy')", name)
+    return DESolver(problem, name, F=F, CR=CR, **common)
+
+
+def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int = 20, generations: int = 200,
+         F: float = 0.85, CR: float = 0.5, seed: int = 0, callback=None, checkpoint: str | Path | None = None,
+         reeval_seeds: int = 100, runners_up: int = 4, **kw) -> TuneReport:
+    """Tune a controller and re-evaluate the winner and ``runners_up`` others on fresh seeds.
+
+    Parameters
+    ----------
+    problem : TuningProblem
+    algorithm : str
+        One of :data:`ALGORITHMS` (the paper's five DE variants, ``"GA"``, or ``"scipy"`` for the
+        ``scipy.optimize.differential_evolution`` baseline).
+    pop_size, generations, F, CR : paper settings by default (20, 200, 0.85, 0.5).
+    seed : int
+        Seeds the optimiser's generator (episode seeds come from ``problem.seed``).
+    checkpoint : path, optional
+        Written atomically after every generation; an existing one is resumed.
+    reeval_seeds : int
+        Fresh seeds for the re-evaluation (never used by the search).
+
+    The chosen controller is the one with the lowest *re-evaluated* mean J among the search's
+    winner and its runners-up (the final population's best by in-search value).
+    """
+    v.integer("reeval seeds", reeval_seeds, lo=2)
+    name = algorithm_name(algorithm)
+    if name == "scipy":
+        res = scipy_baseline(problem, pop_size=pop_size, generations=generations, F=F, CR=CR, seed=seed,
+                             callback=callback)
+    else:
+        res = make_solver(problem, name, pop_size=pop_size, generations=generations, F=F, CR=CR, seed=seed,
+                          callback=callback, checkpoint=checkpoint, **kw).run()
+    order = np.argsort(res.fitness, kind="stable")
+    X = [res.x]
+    for i in order:
+        if len(X) > runners_up:
+            break
+        if not any(np.allclose(res.population[i], x) for x in X):
+            X.append(res.population[i])
+    X = np.array(X)
+    Jre = problem.reevaluate(X, reeval_seeds)
+    return TuneReport(res, X, Jre, reeval_seeds)
+
+
+def scipy_baseline(problem: TuningProblem, *, pop_size: int = 20, generations: int = 200, F: float = 0.85,
+                   CR: float = 0.5, seed: int = 0, callback=None) -> TuneResult:
+    """``scipy.optimize.differential_evolution`` (rand1bin, polish off) on the same noisy cost.
+
+    The same budget: a ``pop_size`` initial population drawn like ours, ``generations`` further
+    generations, F and CR as ours, ``repeats`` episodes per evaluation with the same CRN scheme
+    (one set of seeds per call of the vectorised objective, i.e. per generation).
+    """
+    from scipy.optimize import differential_evolution
+
+    rng = np.random.default_rng(seed)
+    lo, hi = problem.bounds[:, 0], problem.bounds[:, 1]
+    init = lo + rng.random((pop_size, lo.size)) * (hi - lo)
+    calls = {"n": 0, "nfev": 0}
+    history: list = []
+    t0 = time.perf_counter()
+
+    def f(X):  # X: (d, S)
+        J, _ = problem.evaluate(X.T, calls["n"])
+        calls["n"] += 1
+        calls["nfev"] += X.shape[1]
+        return J
+
+    def cb(intermediate_result):
+        history.append({"gen": len(history) + 1, "best": float(intermediate_result.fun), "mean": float("nan"),
+                        "nfev": calls["nfev"], "seconds": time.perf_counter() - t0})
+
+    r = differential_evolution(f, problem.bounds, strategy="rand1bin", maxiter=generations, init=init,
+                               mutation=F, recombination=CR, polish=False, rng=rng, vectorized=True,
+                               updating="deferred", tol=0.0, atol=0.0, callback=cb)
+    return TuneResult(np.asarray(r.x), float(r.fun), int(r.nfev), int(r.nit), np.asarray(r.population),
+                      np.asarray(r.population_energies), history, "scipy", problem.episodes,
+                      time.perf_counter() - t0)
