@@ -1,20 +1,24 @@
-"""The README's main job on the embedded default engine."""
+"""The README's main job on the embedded default engine: a tuning run a newcomer can watch.
+
+It tunes a PI^lambda D^mu controller for the paper's plant P1 over the paper's network with
+DE/rand/1 at the paper's budget (20 members, 200 generations, 10 episodes per evaluation), then
+re-evaluates the winner on 100 fresh seeds and plots it.
+"""
 from __future__ import annotations
 
 import argparse
 
-from .cli import cmd_simulate
-from .cli_common import add_loop_args
-
 
 def register(sub) -> None:
-    p = sub.add_parser("main", help="the README's main job: P1 over the paper's network, J with 95%% CI, a plot")
-    add_loop_args(p)
-    p.add_argument("--out", default="out/main")
-    p.set_defaults(func=run)
+    try:
+        from ncs_tuner.cli import add_tune_args, cmd_tune
+    except ImportError:  # the tuner package is not installed
+        return
+    p = sub.add_parser("main", help="the README's main job: tune a FOPID for P1 over the paper's network")
+    add_tune_args(p)
+    p.set_defaults(func=lambda a: cmd_tune(a), out="out/main")
 
 
-def run(a: argparse.Namespace) -> int:
-    a.params = [2.598099, 1.329863, 0.049072]  # Table 2, DE/rand/1
-    a.seeds, a.seed0 = 100, 0
-    return cmd_simulate(a)
+def run(a: argparse.Namespace) -> int:  # pragma: no cover - kept for callers of the old name
+    from ncs_tuner.cli import cmd_tune
+    return cmd_tune(a)

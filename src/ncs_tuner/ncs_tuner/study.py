@@ -1,0 +1,332 @@
+"""The paper study: every tuning of Tables 1-5, a report folder, and each claim checked with a number.
+
+``ncs study paper --out DIR`` (``--quick`` for a small budget). Each run is written to
+``DIR/runs/<key>.json`` when it finishes (atomically) and checkpointed every generation under
+``DIR/checkpoints/``, so a killed study resumes where it stopped and yields the same report.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ncs_engine import LoopSpec, simulate
+from ncs_netem import NetworkSpec
+from ncs_plant import TransferFunction, preset
+
+from .problem import TuningProblem
+from .tune import TuneReport, progress_printer, tune
+
+DE_NAMES = ("DE/rand/1", "DE/local-to-best/1", "DE/best/1 with jitter", "DE/rand/1 with per-vector-dither",
+            "DE/rand/1 with per-generation-dither")
+ALL_ALGS = DE_NAMES + ("GA",)
+#: Lumped static delay for Table 1's second row: the plant's 0.2 s plus both paths' delay bound.
+LUMPED_DELAY = 0.2 + 0.1 + 0.1
+PENALTY = 1e5  # CostSpec's default: a J at or above it comes from a diverged run
+
+
+@dataclass(frozen=True)
+class Budget:
+    pop_size: int = 20
+    generations: int = 200
+    repeats: int = 10
+    reeval_seeds: int = 100
+
+    @classmethod
+    def quick(cls) -> "Budget":
+        return cls(8, 4, 2, 8)
+
+
+@dataclass(frozen=True)
+class Run:
+    key: str
+    table: str
+    algorithm: str
+    plant: str
+    network: bool
+    controller: str
+    paper: dict | None
+    lumped: bool = False
+
+    def loop(self) -> LoopSpec:
+        if self.lumped:
+            tf = TransferFunction([1.0], [1.0, -1.0], LUMPED_DELAY, name="P1 lumped")
+            return LoopSpec(tf, NetworkSpec.ideal())
+        return LoopSpec.paper(self.plant, network=self.network)
+
+
+def _key(*parts: str) -> str:
+    return "_".join(p.replace("/", "-").replace(" ", "-").lower() for p in parts)
+
+
+def paper_runs(tables: dict) -> list[Run]:
+    """Every tuning the paper reports, plus the PID search on P2 and the scipy baseline."""
+    t1 = tables["table1_P1_PID_GA"]
+    runs = [Run("t1_no_network", "Table 1", "GA", "P1", False, "pid", t1["without_network"]),
+            Run("t1_static_delay", "Table 1", "GA", "P1", False, "pid", t1["static_delay"], lumped=True)]
+    for alg in ALL_ALGS:
+        runs.append(Run(_key("t2", alg), "Table 2", alg, "P1", True, "pid", tables["table2_P1_PID"][alg]))
+    for alg in ALL_ALGS:
+        runs.append(Run(_key("t3", alg), "Table 3", alg, "P1", True, "fopid", tables["table3_P1_FOPID"][alg]))
+    for alg in ALL_ALGS:
+        runs.append(Run(_key("t4", alg), "Table 4", alg, "P2", True, "fopid", tables["table4_P2_FOPID"][alg]))
+    runs.append(Run("t4_pid_search", "Table 4 (PID)", "DE/rand/1", "P2", True, "pid", None))
+    t5 = tables["table5_FOPTD_GA"]
+    for plant in ("lag_dominated", "delay_dominated"):
+        for ctrl in ("PID", "FOPID"):
+            runs.append(Run(_key("t5", plant, ctrl), "Table 5", "GA", plant, True, ctrl.lower(), t5[plant][ctrl]))
+    for table, plant, ctrl in (("Table 2", "P1", "pid"), ("Table 3", "P1", "fopid"), ("Table 4", "P2", "fopid")):
+        runs.append(Run(_key("baseline", table, ctrl), table, "scipy", plant, True, ctrl, None))
+    return runs
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = True) -> dict:
+    """Run one tuning (or load its finished result) and return its record."""
+    path = out / "runs" / f"{run.key}.json"
+    if path.exists():
+        rec = json.loads(path.read_text())
+        if rec.get("budget") == budget.__dict__ and rec.get("seed") == seed:
+            return rec
+    problem = TuningProblem(run.loop(), run.controller, repeats=budget.repeats, seed=seed)
+    if verbose:
+        print(f"[{run.table}] {run.algorithm} ({run.controller.upper()}, {run.plant}"
+              f"{', lumped delay' if run.lumped else ''}{', network' if run.network and not run.lumped else ''})",
+              file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    rep: TuneReport = tune(problem, run.algorithm, pop_size=budget.pop_size, generations=budget.generations,
+                           seed=seed, reeval_seeds=budget.reeval_seeds,
+                           checkpoint=None if run.algorithm == "scipy" else out / "checkpoints" / f"{run.key}.ckpt",
+                           callback=progress_printer(every=max(1, budget.generations // 4)) if verbose else None)
+    rec = {"key": run.key, "table": run.table, "algorithm": run.algorithm, "plant": run.plant,
+           "controller": run.controller, "network": run.network, "lumped": run.lumped, "paper": run.paper,
+           "budget": budget.__dict__, "seed": seed, "wall_s": time.perf_counter() - t0, **rep.to_dict()}
+    if run.lumped:  # the lumped-tuned PID, run over the real stochastic network (Fig. 5's point)
+        J = simulate(LoopSpec.paper("P1"), rep.x, problem.seeds(3, 0, budget.reeval_seeds), full_metrics=False).J
+        rec["J_over_network"] = float(J.mean())
+    b = simulate(run.loop(), problem.params(rep.x), problem.seeds(2, 0, budget.reeval_seeds), full_metrics=False)
+    rec["diverged_fraction"] = float(b.diverged.mean())
+    if run.paper:  # the paper's own gains on the same fresh seeds: like-for-like with J_reeval
+        Jp = problem.reevaluate(np.array(run.paper["gains"])[None, :], budget.reeval_seeds)[0]
+        rec["paper_gains_J_reeval"] = float(Jp.mean())
+    _atomic_write(path, json.dumps(rec, indent=1))
+    return rec
+
+
+def run_study(out: str | Path, quick: bool = False, seed: int = 0, tables: dict | None = None,
+              verbose: bool = True, only: list[str] | None = None, budget: Budget | None = None) -> dict:
+    out = Path(out)
+    tables = tables if tables is not None else load_tables()
+    budget = budget or (Budget.quick() if quick else Budget())
+    runs = paper_runs(tables)
+    if only:
+        runs = [r for r in runs if any(o in r.key for o in only)]
+    t0 = time.perf_counter()
+    records = [execute(r, budget, out, seed, verbose) for r in runs]
+    wall = time.perf_counter() - t0
+    claims = check_claims(records, budget)
+    write_report(out, records, claims, budget, wall)
+    return {"records": records, "claims": claims, "wall_s": wall}
+
+
+def load_tables() -> dict:
+    """The paper's numbers (``docs/paper_tables.yaml``, a copy of shared/seed/paper_tables.yaml)."""
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        p = parent / "docs" / "paper_tables.yaml"
+        if p.exists():
+            return yaml.safe_load(p.read_text())
+    raise FileNotFoundError("docs/paper_tables.yaml not found above " + str(here))
+
+
+# ----------------------------------------------------------------------------------------------
+# claims
+# ----------------------------------------------------------------------------------------------
+
+def _by(records, **kw):
+    return [r for r in records if all(r.get(k) == v for k, v in kw.items())]
+
+
+def check_claims(records: list[dict], budget: Budget) -> list[dict]:
+    out = []
+    # 1. DE beats GA, per table
+    for table in ("Table 2", "Table 3", "Table 4"):
+        rows = [r for r in _by(records, table=table) if r["algorithm"] in ALL_ALGS]
+        if not rows:
+            continue
+        de = [r for r in rows if r["algorithm"] in DE_NAMES]
+        ga = [r for r in rows if r["algorithm"] == "GA"]
+        if not de or not ga:
+            continue
+        best = min(de, key=lambda r: r["J_reeval"])
+        g = ga[0]
+        n_better = sum(r["J_reeval"] < g["J_reeval"] for r in de)
+        sig = best["J_reeval_ci"][1] < g["J_reeval_ci"][0]
+        penal = best["J_reeval"] >= PENALTY and g["J_reeval"] >= PENALTY
+        out.append({"claim": "DE variants find lower J than GA (Tables 2-4)", "where": table,
+                    "measured": f"best DE ({best['algorithm']}) J = {best['J_reeval']:.3f} "
+                                f"[{best['J_reeval_ci'][0]:.3f}, {best['J_reeval_ci'][1]:.3f}] vs GA "
+                                f"{g['J_reeval']:.3f} [{g['J_reeval_ci'][0]:.3f}, {g['J_reeval_ci'][1]:.3f}]; "
+                                f"{n_better} of {len(de)} DE variants below GA (re-evaluated on "
+                                f"{budget.reeval_seeds} fresh seeds)",
+                    "verdict": "inconclusive: every candidate diverged (budget too small)" if penal else
+                    ("supported" + (" (CIs separate)" if sig else " (CIs overlap)")) if n_better
+                    else "not supported"})
+    # 2. no stabilising PID for P2
+    pid = _by(records, key="t4_pid_search")
+    if pid:
+        r = pid[0]
+        unstable = r["J_reeval"] >= 1e5 or r.get("diverged_fraction", 0) > 0
+        fop = [x for x in _by(records, table="Table 4") if x["algorithm"] in ALL_ALGS]
+        fbest = min(fop, key=lambda x: x["J_reeval"]) if fop else None
+        out.append({"claim": "For P2 no stabilising PID exists under 0.1 s delay and 10% drop; FOPID stabilises it",
+                    "where": "Table 4",
+                    "measured": f"best PID found by {r['algorithm']} ({r['nfev']} evaluations): J = "
+                                f"{r['J_reeval']:.4g}, diverged in {100 * r.get('diverged_fraction', 0):.0f}% of "
+                                f"{budget.reeval_seeds} fresh seeds, gains {np.round(r['x'], 4).tolist()}"
+                                + (f"; best FOPID J = {fbest['J_reeval']:.2f}, diverged in "
+                                   f"{100 * fbest.get('diverged_fraction', 0):.0f}%" if fbest else ""),
+                    "verdict": ("inconclusive: the FOPID search diverged too (budget too small)"
+                                if fbest is not None and fbest["J_reeval"] >= PENALTY else
+                                "supported" if unstable else "not supported: the search found a stabilising PID")})
+    # 3. FOPTD: derivative action near zero
+    t5 = _by(records, table="Table 5")
+    if t5:
+        parts, ok = [], True
+        for r in t5:
+            x = r["x"]
+            kd, kp, ki = x[2], x[0], x[1]
+            mu = x[4] if len(x) == 5 else 1.0
+            small = kd <= 0.1 * max(kp, ki) or mu <= 0.2
+            ok &= small
+            parts.append(f"{r['plant']} {r['controller'].upper()}: Kd = {kd:.4f} (Kp {kp:.4f}, Ki {ki:.4f}"
+                         f"{f', mu {mu:.3f}' if len(x) == 5 else ''})")
+        out.append({"claim": "For FOPTD plants the optimum is PI / FOPI: derivative action near zero (Table 5)",
+                    "where": "Table 5", "measured": "; ".join(parts) +
+                    " -- 'near zero' taken as Kd <= 0.1 max(Kp, Ki) or mu <= 0.2",
+                    "verdict": "supported" if ok else "not supported for every row"})
+    # 4. fidelity of the FOPID rows: row by row against the paper's number, and like for like
+    #    against the paper's own gains re-evaluated on the same fresh seeds
+    for table, tol in (("Table 3", 0.03), ("Table 4", 0.05)):
+        rows = [r for r in _by(records, table=table) if r["algorithm"] in ALL_ALGS and r.get("paper")]
+        if not rows:
+            continue
+        ratios = {r["algorithm"]: r["J_reeval"] / r["paper"]["J"] - 1 for r in rows}
+        over = [a for a, q in ratios.items() if q > tol]
+        like = [(r["algorithm"], r["J_reeval"], r.get("paper_gains_J_reeval", float("nan"))) for r in rows]
+        n_ok = sum(j <= pj * (1 + 1e-9) for _, j, pj in like)
+        out.append({"claim": f"Re-tuned FOPID J no worse than the paper's rows by more than {tol:.0%}", "where": table,
+                    "measured": "row by row vs the paper's J_min: " + ", ".join(
+                        f"{a} {100 * q:+.1f}%" for a, q in ratios.items()) +
+                    f"; like for like (same {budget.reeval_seeds} fresh seeds) the re-tuned controller beats the "
+                    f"paper's own gains in {n_ok} of {len(like)} rows (" + ", ".join(
+                        f"{a} {j:.3f} vs {pj:.3f}" for a, j, pj in like) + ")",
+                    "verdict": ("supported" if not over else
+                                f"not within {tol:.0%} for {', '.join(over)}: the paper's J_min is an in-search "
+                                "minimum (biased low) while ours is re-evaluated on fresh seeds")})
+    # 5. lumped static-delay tuning over the real network
+    lump = _by(records, key="t1_static_delay")
+    if lump and "J_over_network" in lump[0]:
+        r = lump[0]
+        out.append({"claim": "Stochastic delay degrades a loop tuned for the lumped static delay (Fig. 5, Table 1)",
+                    "where": "Table 1",
+                    "measured": f"PID tuned on the lumped {LUMPED_DELAY:.1f} s delay: J = {r['J_reeval']:.3f} there, "
+                                f"{r['J_over_network']:.4g} over the stochastic network",
+                    "verdict": "see issue #5 (Fig. 5) for the delay-bound sweep"})
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# report
+# ----------------------------------------------------------------------------------------------
+
+def _fmt(x, nd=4):
+    return "[" + ", ".join(f"{v:.{nd}f}" for v in x) + "]"
+
+
+def write_report(out: Path, records: list[dict], claims: list[dict], budget: Budget, wall: float) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    lines = ["# Paper study: Tables 1-5 re-tuned", "",
+             f"Budget per run: population {budget.pop_size}, {budget.generations} generations, "
+             f"{budget.repeats} episodes per evaluation (common random numbers per generation); winner and "
+             f"runners-up re-evaluated on {budget.reeval_seeds} fresh seeds. Wall time {wall:.1f} s "
+             f"(finished runs are reused when a study resumes).", "",
+             "`J search` is the lowest noisy mean J the search saw (what the paper reports as J_min, biased "
+             "low); `J re-evaluated` is the chosen controller's mean J on fresh seeds with its 95% CI; "
+             "`paper params on our model` is the paper's own controller's mean J on the same fresh seeds.", ""]
+    rows_csv = []
+    for table in ("Table 1", "Table 2", "Table 3", "Table 4", "Table 4 (PID)", "Table 5"):
+        rs = _by(records, table=table)
+        if not rs:
+            continue
+        lines += [f"## {table}", "",
+                  "| run | algorithm | paper J_min | paper params | paper params on our model | J search | "
+                  "J re-evaluated [95% CI] | params |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in rs:
+            p = r.get("paper") or {}
+            what = r["key"]
+            lines.append(f"| {what} | {r['algorithm']} | {p.get('J', float('nan')):.4f} | "
+                         f"{_fmt(p['gains']) if p else '-'} | {r.get('paper_gains_J_reeval', float('nan')):.4f} | "
+                         f"{r['J_search']:.4f} | {r['J_reeval']:.4f} "
+                         f"[{r['J_reeval_ci'][0]:.4f}, {r['J_reeval_ci'][1]:.4f}] | {_fmt(r['x'])} |")
+            rows_csv.append([table, r["key"], r["algorithm"], r["plant"], r["controller"], p.get("J", ""),
+                             " ".join(map(str, p.get("gains", []))), r["J_search"], r["J_reeval"],
+                             r["J_reeval_ci"][0], r["J_reeval_ci"][1], " ".join(f"{v:.6g}" for v in r["x"]),
+                             r["nfev"], r["episodes"], f"{r['wall_s']:.2f}"])
+        lines.append("")
+        png = plot_convergence(out, table, rs)
+        if png:
+            lines += [f"![convergence {table}]({png.name})", ""]
+    lines += ["## The paper's claims, checked", "", "| claim | where | measured | verdict |", "|---|---|---|---|"]
+    for c in claims:
+        lines.append(f"| {c['claim']} | {c['where']} | {c['measured']} | {c['verdict']} |")
+    lines.append("")
+    _atomic_write(out / "report.md", "\n".join(lines))
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["table", "run", "algorithm", "plant", "controller", "paper_J", "paper_params", "J_search",
+                "J_reeval", "J_reeval_ci_lo", "J_reeval_ci_hi", "params", "nfev", "episodes", "wall_s"])
+    w.writerows(rows_csv)
+    _atomic_write(out / "results.csv", buf.getvalue())
+    _atomic_write(out / "claims.json", json.dumps(claims, indent=1))
+
+
+def plot_convergence(out: Path, table: str, rs: list[dict]) -> Path | None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rs = [r for r in rs if r.get("history")]
+    if not rs:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for r in rs:
+        g = [h["gen"] for h in r["history"]]
+        b = [h["best"] for h in r["history"]]
+        ax.plot(g, b, lw=1.2, label=f"{r['algorithm']} ({r['key']})")
+    ax.set_yscale("log")
+    ax.set_xlabel("generation")
+    ax.set_ylabel("best in-search mean J")
+    ax.set_title(f"{table}: convergence")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / f"convergence_{table.lower().replace(' ', '_').replace('(', '').replace(')', '')}.png"
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

@@ -1,0 +1,92 @@
+"""The paper study end to end in quick mode, and the ncs tune / simulate commands."""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from ncs_engine.cli import main as ncs
+from ncs_tuner.study import Budget, paper_runs, run_study
+
+from conftest import paper_tables
+
+
+def test_study_covers_every_table_row():
+    runs = paper_runs(paper_tables())
+    keys = {r.key for r in runs}
+    assert len(keys) == len(runs)
+    tables = {r.table for r in runs}
+    assert {"Table 1", "Table 2", "Table 3", "Table 4", "Table 5"} <= tables
+    assert sum(r.table == "Table 2" and r.algorithm != "scipy" for r in runs) == 6
+    assert sum(r.algorithm == "scipy" for r in runs) == 3
+    assert any(r.key == "t4_pid_search" for r in runs)
+
+
+@pytest.fixture(scope="module")
+def quick_study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6)
+    res = run_study(out, budget=budget, verbose=False, only=["t1_", "t2_de-rand-1", "t2_ga", "t4_pid", "t5_lag"])
+    return out, res
+
+
+def test_quick_study_writes_report_csv_plots_and_claims(quick_study):
+    out, res = quick_study
+    md = (out / "report.md").read_text()
+    assert "## Table 1" in md and "## Table 2" in md and "The paper's claims, checked" in md
+    assert "49.2056" in md  # the paper's number, side by side
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert len(rows) == len(res["records"]) >= 6
+    for r in rows:
+        assert float(r["J_reeval_ci_lo"]) <= float(r["J_reeval"]) <= float(r["J_reeval_ci_hi"])
+    pngs = list(out.glob("convergence_*.png"))
+    assert pngs and all(p.stat().st_size > 5000 for p in pngs)
+    claims = json.loads((out / "claims.json").read_text())
+    assert {c["where"] for c in claims} >= {"Table 2", "Table 4", "Table 5"}
+    assert all(c["verdict"] and c["measured"] for c in claims)
+    for rec in res["records"]:  # each record's history is the search's own, generation by generation
+        assert [h["gen"] for h in rec["history"]] == list(range(4))
+
+
+def test_quick_study_resumes_from_finished_runs(quick_study):
+    out, res = quick_study
+    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6)
+    again = run_study(out, budget=budget, verbose=False, only=["t1_", "t2_de-rand-1", "t2_ga", "t4_pid", "t5_lag"])
+    assert [r["J_reeval"] for r in again["records"]] == [r["J_reeval"] for r in res["records"]]
+    assert again["wall_s"] < res["wall_s"]
+
+
+def test_ncs_tune_cli_end_to_end(tmp_path, capsys):
+    out = tmp_path / "tune"
+    rc = ncs(["tune", "--plant", "P1", "--controller", "pid", "--algorithm", "rand1", "--generations", "3",
+              "--population", "6", "--repeats", "2", "--reeval-seeds", "5", "--horizon", "10", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "J re-evaluated on 5 fresh seeds" in text
+    d = json.loads((out / "result.json").read_text())
+    assert len(d["x"]) == 3 and d["nfev"] == 6 * 4
+    assert (out / "response.png").stat().st_size > 5000 and (out / "checkpoint.ckpt").exists()
+
+
+def test_ncs_simulate_cli(tmp_path, capsys):
+    rc = ncs(["simulate", "--params", "2.598", "1.330", "0.049", "--seeds", "5", "--horizon", "10",
+              "--out", str(tmp_path)])
+    assert rc == 0
+    assert "95% CI" in capsys.readouterr().out
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert len(s["J"]) == 5 and np.isfinite(s["J_mean"])
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["simulate", "--params", "1", "2", "3", "--drop", "2"], "drop_probability"),
+    (["simulate", "--params", "1", "2", "3", "--delay", "uniform:0.2:0.1"], "delay bounds"),
+    (["tune", "--algorithm", "DE/rand/9", "--generations", "1"], "algorithm"),
+    (["tune", "--repeats", "0"], "repeats"),
+    (["tune", "--controller", "pid", "--bounds", "0", "1", "5", "2", "0", "1"], "bounds of Ki"),
+], ids=["drop", "delay", "algorithm", "repeats", "bounds"])
+def test_cli_bad_input_is_a_clear_error(argv, msg, capsys):
+    assert ncs(argv) == 2
+    err = capsys.readouterr().err
+    assert msg in err and "expected" in err
