@@ -120,36 +120,48 @@ class Figures:
         plt = _mpl()
         nw = self.gains("table1_P1_PID_GA", "without_network")
         sd = self.gains("table1_P1_PID_GA", "static_delay")
-        bounds = np.linspace(0.0, 0.4, self.b.sweep)
+        bounds = np.linspace(0.0, 0.6, self.b.sweep)
         data = {"bounds": bounds.tolist(), "loops": {}}
         fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.3))
         for label, x, tuned_for in (("PID tuned without network", nw, 0.0),
                                     (f"PID tuned for a lumped static delay ({LUMPED_DELAY:.1f} s total)", sd,
                                      LUMPED_DELAY - 0.2)):
-            Js, div = [], []
-            for bnd in bounds:
-                ch = ChannelSpec(dl.Uniform(0.0, float(bnd)) if bnd > 0 else dl.Constant(0.0), 0.0)
-                b = simulate(LoopSpec.paper("P1").replace(network=NetworkSpec.symmetric(ch)), x, self.seeds,
-                             full_metrics=False)
-                Js.append(float(np.median(b.J)))
-                div.append(float(b.diverged.mean()))
-            div = np.array(div)
-            unstable = bounds[div >= 0.5]
-            loses = float(unstable[0]) if unstable.size else None
-            data["loops"][label] = {"gains": x, "median_J": Js, "diverged_fraction": div.tolist(),
-                                    "loses_stability_at": loses, "tuned_for_extra_delay": tuned_for}
-            ax.plot(bounds, Js, marker="o", label=label)
-            ax2.plot(bounds, div, marker="o", label=label)
+            rec = {"gains": x, "tuned_for_extra_delay": tuned_for}
+            for kind in ("random", "static"):
+                Js, div = [], []
+                for bnd in bounds:
+                    if kind == "random" and bnd > 0:
+                        law = dl.Uniform(0.0, float(bnd))
+                    else:
+                        law = dl.Constant(float(bnd) / 2)  # static: b/2 on each path, b in all
+                    net = NetworkSpec.symmetric(ChannelSpec(law, 0.0))
+                    b = simulate(LoopSpec.paper("P1").replace(network=net), x, self.seeds, full_metrics=False)
+                    Js.append(float(np.median(b.J)))
+                    div.append(float(b.diverged.mean()))
+                div = np.array(div)
+                lost = bounds[div >= 0.5]
+                rec[kind] = {"median_J": Js, "diverged_fraction": div.tolist(),
+                             "loses_stability_at": float(lost[0]) if lost.size else None}
+                ax.plot(bounds, Js, marker="o" if kind == "random" else "x", ls="-" if kind == "random" else "--",
+                        label=f"{label}: {'random U[0, b] each path' if kind == 'random' else 'static b/2 each path'}")
+                if kind == "random":
+                    ax2.plot(bounds, div, marker="o", label=label)
+            rec["median_J"] = rec["random"]["median_J"]
+            rec["diverged_fraction"] = rec["random"]["diverged_fraction"]
+            rec["loses_stability_at"] = rec["random"]["loses_stability_at"]
+            data["loops"][label] = rec
         ax.set_yscale("log")
-        ax.set_xlabel("upper bound of the uniform random delay on each path [s]")
+        ax.set_xlabel("delay bound b [s] (random: each path U[0, b]; static: b/2 each path)")
         ax.set_ylabel("median J over seeds")
-        ax2.set_xlabel("upper bound of the uniform random delay on each path [s]")
+        ax2.set_xlabel("upper bound b of the uniform random delay on each path [s]")
         ax2.set_ylabel("fraction of seeds that diverged")
-        ax.legend(fontsize=7)
-        ax.set_title("Fig. 5: PID tuned without the network's randomness")
-        _fig_caption(fig, f"P1, both paths uniform [0, b] s, no loss, TSO buffers, Ts 0.01 s, T 40 s, "
-                          f"{self.b.seeds} seeds per point. Gains: Table 1 rows. A loop 'loses stability' at the "
-                          "first bound where half the seeds diverge (|y| > 1e3).")
+        ax.legend(fontsize=6)
+        ax2.legend(fontsize=6)
+        ax.set_title("Fig. 5: random vs static network delay")
+        _fig_caption(fig, f"P1, no loss, TSO buffers, Ts 0.01 s, T 40 s, {self.b.seeds} seeds per point. Gains: "
+                          "Table 1 rows. Random: uniform [0, b] on each path; static: b/2 on each path (the same "
+                          "mean round trip b, the random case reaching 2b). A loop 'loses stability' at the first bound "
+                          "where half the seeds diverge (|y| > 1e3).")
         self.results["fig5"] = data
         return _save(fig, self.out / "fig05_delay_bound_sweep.png")
 
@@ -355,16 +367,18 @@ def claims_report(res: dict, tables: dict, study_claims: list | None) -> list[di
             measured = "; ".join(f"{c['where']}: {c['measured']}" for c in cs) or "needs 'ncs study paper' (pass --study)"
             verdict = ", ".join(f"{c['where']}: {c['verdict']}" for c in cs) or "not measured"
         elif claim.startswith("Stochastic delay degrades"):
-            loops = f5["loops"]
-            parts = [f"{k}: loses stability at delay bound {v['loses_stability_at']} s"
-                     f" (tuned for {v['tuned_for_extra_delay']:.1f} s of extra static delay)" for k, v in loops.items()]
+            parts, worse = [], []
+            for k, v in f5["loops"].items():
+                r_, s_ = np.array(v["random"]["median_J"]), np.array(v["static"]["median_J"])
+                frac = float(np.mean(r_[1:] > s_[1:])) if r_.size > 1 else float("nan")
+                worse.append(frac)
+                parts.append(f"{k}: random delay worse than a static delay of the same mean round trip at "
+                             f"{100 * frac:.0f} % of bounds; loses stability at random bound "
+                             f"{v['random']['loses_stability_at']} s, static {v['static']['loses_stability_at']} s")
             measured = "; ".join(parts)
-            lumped = [v for k, v in loops.items() if "lumped" in k][0]
-            ok = lumped["loses_stability_at"] is not None and lumped["loses_stability_at"] < 2 * lumped["tuned_for_extra_delay"]
-            verdict = ("supported: the lumped-tuned loop is lost at a random-delay bound below the static delay it "
-                       "was tuned for" if lumped["loses_stability_at"] is not None and
-                       lumped["loses_stability_at"] <= lumped["tuned_for_extra_delay"] else
-                       "partly supported" if ok else "not supported in the swept range")
+            verdict = ("supported" if all(w >= 0.5 for w in worse) else
+                       "partly supported" if any(w >= 0.5 for w in worse) else
+                       "not supported: a random delay costs less than a static one of the same mean")
         elif claim.startswith("Discarding out-of-order"):
             a, b = f6["with time-stamp buffer"], f6["without buffer (out-of-order packets used)"]
             measured = f"J with buffer {a['J_mean']:.3f}, without {b['J_mean']:.3f} (diverged {100 * b['diverged_fraction']:.0f} %)"
