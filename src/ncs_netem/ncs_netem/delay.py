@@ -47,6 +47,14 @@ class DelayDistribution:
     def to_dict(self) -> dict:
         return {"kind": self.kind, **{k: getattr(self, k) for k in self._fields}}
 
+    def spec(self) -> str:
+        """The command-line form that :func:`parse` reads back."""
+        if self.kind == "constant":
+            return repr(self.value)
+        if self.kind == "trace":
+            return f"trace:{self.path}"
+        return ":".join([self.kind] + [repr(float(getattr(self, k))) for k in self._fields])
+
     _fields: tuple[str, ...] = ()
 
     def __repr__(self) -> str:

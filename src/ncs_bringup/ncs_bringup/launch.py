@@ -1,0 +1,145 @@
+"""The orchestration script: start the testbed's nodes as processes, drive them, stop them.
+
+In the shape of launch_testing (which is not installable from PyPI): start each node with its
+parameters and namespace, wait until every node is discovered and ready, run the active part
+(episodes, a tuning run), then shut everything down and check every exit code. If a node dies,
+the rest are stopped and the error names the node, its exit code and the end of its log. Every
+child runs in its own process group and is killed on any exit path, so none is ever orphaned.
+"""
+from __future__ import annotations
+
+import atexit
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .dds import apply_local_env, local_env
+
+NODE_MODULES = {
+    "plant": "ncs_plant.node",
+    "controller": "ncs_controller.node",
+    "netem": "ncs_netem.node",
+    "recorder": "ncs_bringup.recorder",
+}
+
+
+class NodeFailed(RuntimeError):
+    def __init__(self, name: str, code: int | None, log_tail: str):
+        self.name, self.code, self.log_tail = name, code, log_tail
+        super().__init__(f"node '{name}' exited with code {code}; last lines of its log:\n{log_tail}")
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+
+    def tail(self, n: int = 15) -> str:
+        try:
+            return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class Launcher:
+    """Start ``nodes`` with the parameter file ``params`` in namespace ``ns``.
+
+    Use as a context manager; :meth:`check` raises :class:`NodeFailed` when a node has died.
+    """
+
+    params: Path
+    nodes: tuple = tuple(NODE_MODULES)
+    ns: str = "/ncs"
+    log_dir: Path | None = None
+    domain_id: int | None = None
+    procs: list = field(default_factory=list)
+    exit_codes: dict = field(default_factory=dict)
+
+    def __enter__(self) -> "Launcher":
+        self.log_dir = Path(self.log_dir or tempfile.mkdtemp(prefix="ncs-launch-"))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        env = local_env(self.domain_id)
+        self.domain_id = int(env["ROS_DOMAIN_ID"])
+        apply_local_env(self.domain_id)
+        atexit.register(self.kill_all)
+        for name in self.nodes:
+            log = self.log_dir / f"{name}.log"
+            cmd = [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file", str(self.params),
+                   "-r", f"__ns:={self.ns}", "-r", f"__node:={name}"]
+            fh = open(log, "wb")
+            p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+            fh.close()
+            self.procs.append(Proc(name, p, log))
+        return self
+
+    def check(self) -> None:
+        for p in self.procs:
+            code = p.popen.poll()
+            if code is not None and p.name not in self.exit_codes:
+                self.exit_codes[p.name] = code
+                raise NodeFailed(p.name, code, p.tail())
+
+    def shutdown(self, timeout: float = 10.0) -> dict:
+        """SIGTERM every node, wait, SIGKILL stragglers; returns ``{name: exit code}``."""
+        for p in self.procs:
+            if p.popen.poll() is None:
+                try:
+                    os.killpg(p.popen.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        t0 = time.monotonic()
+        for p in self.procs:
+            try:
+                p.popen.wait(max(0.1, timeout - (time.monotonic() - t0)))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.popen.pid, signal.SIGKILL)
+                p.popen.wait()
+            self.exit_codes.setdefault(p.name, p.popen.returncode)
+        return dict(self.exit_codes)
+
+    def kill_all(self) -> None:
+        for p in self.procs:
+            if p.popen.poll() is None:
+                try:
+                    os.killpg(p.popen.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.popen.wait()
+
+    def __exit__(self, *exc) -> None:
+        self.shutdown()
+        self.kill_all()
+
+
+class Session:
+    """Launcher + an in-process driver node: ``with Session(params) as s: s.episode(seeds)``."""
+
+    def __init__(self, params: Path, ns: str = "/ncs", log_dir: Path | None = None, nodes=tuple(NODE_MODULES)):
+        self.launcher = Launcher(Path(params), nodes, ns, log_dir)
+        self.ns = ns
+
+    def __enter__(self) -> "Session":
+        import rclpy
+        from rclpy.node import Node
+        self.launcher.__enter__()
+        rclpy.init()
+        self.node = Node("ncs_driver")
+        from .driver import Driver
+        self.driver = Driver(self.node, self.ns, watchdog=self.launcher.check)
+        self.driver.wait_ready()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import rclpy
+        try:
+            self.node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            self.launcher.__exit__(*exc)

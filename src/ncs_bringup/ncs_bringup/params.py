@@ -1,0 +1,115 @@
+"""ROS 2 parameter files for the testbed, to and from a :class:`~ncs_engine.LoopSpec`.
+
+One loop description feeds both runtimes: :func:`node_params` turns a LoopSpec (plus the lanes'
+controller parameters) into each node's ``ros__parameters``; :func:`loop_from_params` reads a
+ROS 2-style YAML file back into a LoopSpec, refusing unknown nodes and keys.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+import numpy as np
+import yaml
+
+from ncs_controller import OustaloupOptions
+from ncs_core import TimeGrid
+from ncs_core.errors import NCSConfigError
+from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec
+from ncs_netem import ChannelSpec, NetworkSpec
+from ncs_netem import delay as dl
+from ncs_plant import PRESETS, TransferFunction, preset
+
+KEYS = {
+    "plant": {"plant", "num", "den", "delay", "Ts", "h", "horizon", "disturbance_size", "disturbance_start",
+              "divergence_bound", "use_sim_time"},
+    "controller": {"kp", "ki", "kd", "lambda", "mu", "oustaloup_N", "band", "fractional", "derivative_filter",
+                   "method", "Ts", "setpoint", "use_sim_time"},
+    "netem": {"delay_sc", "delay_ca", "drop_sc", "drop_ca", "tso_sc", "tso_ca", "arrival", "Ts", "h", "horizon",
+              "use_sim_time"},
+    "recorder": {"out_dir", "use_sim_time"},
+}
+
+
+def node_params(loop: LoopSpec, params: np.ndarray, out_dir: str, ns: str = "/ncs") -> dict:
+    g, n, c = loop.grid, loop.network, loop.controller
+    tf = loop.plant
+    is_preset = tf.name in PRESETS
+    plant = {"plant": tf.name if is_preset else "custom", "num": tf.num.tolist(), "den": tf.den.tolist(),
+             "delay": tf.delay, "Ts": g.Ts, "h": g.h, "horizon": g.T,
+             "disturbance_size": float(loop.disturbance.size), "disturbance_start": float(loop.disturbance.start),
+             "divergence_bound": float(loop.cost.divergence_bound), "use_sim_time": True}
+    P = np.atleast_2d(params)
+    ctrl = {"kp": P[:, 0].tolist(), "ki": P[:, 1].tolist(), "kd": P[:, 2].tolist(), "lambda": P[:, 3].tolist(),
+            "mu": P[:, 4].tolist(), "oustaloup_N": c.oustaloup.N, "band": [c.oustaloup.wb, c.oustaloup.wh],
+            "fractional": c.fractional, "derivative_filter": float(c.derivative_filter or 0.0), "method": c.method,
+            "Ts": g.Ts, "setpoint": float(loop.setpoint), "use_sim_time": True}
+    net = {"delay_sc": n.sc.delay.spec(), "delay_ca": n.ca.delay.spec(), "drop_sc": n.sc.drop_probability,
+           "drop_ca": n.ca.drop_probability, "tso_sc": bool(n.sc.tso_buffer), "tso_ca": bool(n.ca.tso_buffer),
+           "arrival": n.sc.arrival, "Ts": g.Ts, "h": g.h, "horizon": g.T, "use_sim_time": True}
+    rec = {"out_dir": str(out_dir), "use_sim_time": True}
+    return {f"{ns}/{k}": {"ros__parameters": v} for k, v in
+            (("plant", plant), ("controller", ctrl), ("netem", net), ("recorder", rec))}
+
+
+def write_params(path: str | Path, d: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(yaml.safe_dump(d, sort_keys=False))
+    tmp.replace(path)
+    return path
+
+
+def read_params(path: str | Path) -> dict[str, dict]:
+    """``{node: parameters}`` of a ROS 2 parameter file; unknown nodes or keys are refused."""
+    try:
+        raw = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise NCSConfigError("params file", "a readable YAML file", f"{path} ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise NCSConfigError("params file", "valid YAML", f"{path}: {str(exc).splitlines()[0]}") from None
+    if not isinstance(raw, dict):
+        raise NCSConfigError("params file", "a mapping of node names to ros__parameters", type(raw).__name__)
+    out = {}
+    for node, body in raw.items():
+        name = str(node).rstrip("/").split("/")[-1]
+        if name not in KEYS:
+            raise NCSConfigError("params file node", "one of " + ", ".join(sorted(KEYS)), node)
+        if not isinstance(body, dict) or "ros__parameters" not in body:
+            raise NCSConfigError(f"params file node {node}", "a 'ros__parameters' mapping", body)
+        prm = body["ros__parameters"] or {}
+        unknown = set(prm) - KEYS[name]
+        if unknown:
+            raise NCSConfigError(f"parameters of {name}", "keys " + ", ".join(sorted(KEYS[name])), sorted(unknown))
+        out[name] = prm
+    return out
+
+
+def loop_from_params(path: str | Path) -> tuple[LoopSpec, np.ndarray | None]:
+    """The LoopSpec a parameter file describes, and its controller parameters (L, 5) if given."""
+    d = read_params(path)
+    pl, ct, nt = d.get("plant", {}), d.get("controller", {}), d.get("netem", {})
+    name = pl.get("plant", "P1")
+    tf = preset(name) if name != "custom" else TransferFunction(pl["num"], pl["den"], pl.get("delay", 0.0), "custom")
+    g = TimeGrid(pl.get("Ts", 0.01), pl.get("h", 0.001), pl.get("horizon", 40.0))
+    arrival = nt.get("arrival", "exclusive")
+    net = NetworkSpec(ChannelSpec(dl.parse(str(nt.get("delay_sc", "uniform:0:0.1"))), nt.get("drop_sc", 0.1),
+                                  bool(nt.get("tso_sc", True)), arrival),
+                      ChannelSpec(dl.parse(str(nt.get("delay_ca", "uniform:0:0.1"))), nt.get("drop_ca", 0.1),
+                                  bool(nt.get("tso_ca", True)), arrival))
+    band = ct.get("band", [1e-2, 1e2])
+    opts = ControllerOptions(OustaloupOptions(int(ct.get("oustaloup_N", 2)), band[0], band[1]),
+                             ct.get("fractional", "split"), ct.get("derivative_filter") or None, ct.get("method", "zoh"))
+    loop = LoopSpec(tf, net, g, ct.get("setpoint", 1.0),
+                    Disturbance(pl.get("disturbance_size", 0.0), pl.get("disturbance_start", 0.0)),
+                    CostSpec(divergence_bound=pl.get("divergence_bound", 1e3)), opts)
+    params = None
+    if "kp" in ct:
+        cols = [np.atleast_1d(np.asarray(ct.get(k, [1.0 if k in ("lambda", "mu") else 0.0]), float))
+                for k in ("kp", "ki", "kd", "lambda", "mu")]
+        L = max(c.size for c in cols)
+        params = np.stack([np.broadcast_to(c, (L,)) for c in cols], axis=1)
+    return loop, params
+
+

@@ -1,0 +1,135 @@
+"""The recorder node: every episode's topics to one MCAP file, as ``ros2 bag record`` would.
+
+ros2 profile, ros2msg schemas, CDR exactly as it came off the wire (raw subscriptions), log and
+publish times in integer nanoseconds of simulated time, and the episode's configuration and seeds
+as an MCAP metadata record. The file is written as ``<name>.mcap.part`` and renamed when the
+episode is done, so a finished recording is never confused with one cut short; a cut-short one
+is still readable (``ncs replay`` rebuilds its summary).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from rclpy.node import Node
+
+from ncs_core import wire
+from ncs_core.rosnode import episode_of, qos, spin_main
+
+from .schemas import schema
+
+RECORDED = {
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "sensor": "std_msgs/msg/Float64MultiArray",
+    "sc_delivered": "std_msgs/msg/Float64MultiArray",
+    "command": "std_msgs/msg/Float64MultiArray",
+    "ca_delivered": "std_msgs/msg/Float64MultiArray",
+    "plant_ticks": "std_msgs/msg/Float64MultiArray",
+    "episode": "std_msgs/msg/String",
+    "done": "std_msgs/msg/String",
+}
+
+
+def _type(full: str):
+    import importlib
+    pkg, _, name = full.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+class RecorderNode(Node):
+    def __init__(self):
+        super().__init__("recorder")
+        self.declare_parameter("out_dir", "out/recordings")
+        from std_msgs.msg import String
+        q = qos()
+        self.rec_pub = self.create_publisher(String, "recorded", q)
+        self.ack_pub = self.create_publisher(String, "ack", q)
+        self.writer = None
+        self.subs = []
+        for topic, typ in RECORDED.items():
+            cb = (lambda data, topic=topic: self.on_raw(topic, data))
+            self.subs.append(self.create_subscription(_type(typ), topic, cb, q, raw=True))
+        self.create_subscription(String, "episode", self.on_episode, q)
+        self.create_subscription(String, "done", self.on_done, q)
+
+    def _now_ns(self) -> int:
+        return int(self.get_clock().now().nanoseconds)
+
+    def on_episode(self, msg) -> None:
+        from mcap.writer import Writer
+        ep = episode_of(msg)
+        self._close(final=False)
+        out = Path(self.get_parameter("out_dir").value)
+        out.mkdir(parents=True, exist_ok=True)
+        self.final = out / f"{ep.get('name', 'episode_%d' % ep['episode'])}.mcap"
+        self.part = self.final.with_name(self.final.name + ".part")
+        self.fh = open(self.part, "wb")
+        self.writer = Writer(self.fh)
+        self.writer.start(profile="ros2", library="ncs-testbed recorder")
+        self.channels = {}
+        for topic, typ in RECORDED.items():
+            sid = self.writer.register_schema(name=typ, encoding="ros2msg", data=schema(typ).encode())
+            full = topic if topic.startswith("/") else f"{self.get_namespace().rstrip('/')}/{topic}"
+            self.channels[topic] = self.writer.register_channel(topic=full, message_encoding="cdr", schema_id=sid)
+        self.writer.add_metadata("ncs_episode", {"config": json.dumps(ep)})
+        self.episode = ep["episode"]
+        self.waiting = {"plant", "netem"}
+        self.seq = 0
+        self.counts = None
+        self.ack_pub.publish(wire.control({"node": self.get_name(), "episode": ep["episode"]}))
+
+    def on_raw(self, topic: str, data: bytes) -> None:
+        if self.writer is None:
+            return
+        t = self._now_ns()
+        self.writer.add_message(channel_id=self.channels[topic], log_time=t, publish_time=t, data=bytes(data),
+                                sequence=self.seq)
+        self.seq += 1
+
+    def on_done(self, msg) -> None:
+        if self.writer is None:
+            return
+        d = wire.uncontrol(msg)
+        if d.get("episode") != self.episode:
+            return
+        if d.get("node") == "netem":
+            self.counts = d.get("counts")
+        self.waiting.discard(d.get("node"))
+        if not self.waiting:
+            if self.counts is not None:
+                self.writer.add_metadata("ncs_counts", {"counts": json.dumps(self.counts)})
+            path = self._close(final=True)
+            self.rec_pub.publish(wire.control({"episode": self.episode, "path": str(path)}))
+
+    def _close(self, final: bool):
+        if self.writer is None:
+            return None
+        self.writer.finish()
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        self.fh.close()
+        self.writer = None
+        if final:
+            os.replace(self.part, self.final)
+            return self.final
+        return self.part
+
+    def destroy_node(self):
+        if self.writer is not None:  # stopped mid-episode: close what we have, keep it as .part
+            try:
+                self.writer.finish()
+                self.fh.close()
+            except Exception:
+                pass
+            self.writer = None
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    return spin_main(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

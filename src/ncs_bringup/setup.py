@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+package_name = "ncs_bringup"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=['ncs-core', 'ncs-plant', 'ncs-controller', 'ncs-netem', 'ncs-engine', 'ncs-tuner', 'numpy', 'mcap', 'mcap-ros2-support'],
+    zip_safe=True,
+    maintainer="NCS testbed maintainers",
+    description="Bring-up of the distributed ROS 2 testbed: local-only DDS, recorder, orchestration, MCAP scoring and replay.",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    entry_points={
+        "console_scripts": [
+            "recorder_node = ncs_bringup.recorder:main"
+        ],
+    },
+)

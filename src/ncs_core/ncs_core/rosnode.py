@@ -1,0 +1,103 @@
+"""Shared plumbing of the testbed's rclpy nodes (imported only by node modules).
+
+A node of the testbed is a thin shell: it declares its parameters, builds the model objects of
+its package when an episode starts, and moves messages. This module holds what they share: QoS,
+topic names, the readiness handshake (a node acknowledges an episode only once every one of its
+publishers is matched to the subscribers it needs), and a ``main`` wrapper with clean shutdown.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from typing import Callable
+
+from . import wire
+
+TOPICS = ("sensor", "sc_delivered", "command", "ca_delivered", "plant_ticks")
+CONTROL = ("episode", "ack", "go", "done", "recorded")
+DATA_DEPTH = 64
+
+
+def qos():
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
+    return QoSProfile(depth=DATA_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+class Handshake:
+    """Acknowledge an episode once the node's publishers have their subscribers.
+
+    ``needs`` maps a publisher to the number of subscriptions it must see. Polled on a wall-clock
+    (steady) timer, since simulated time does not run between episodes.
+    """
+
+    def __init__(self, node, needs: dict, ack_pub):
+        from rclpy.clock import Clock, ClockType
+        self.node, self.needs, self.ack_pub = node, needs, ack_pub
+        self.pending: dict | None = None
+        self.timer = node.create_timer(0.01, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def request(self, episode: dict) -> None:
+        self.pending = episode
+        self._poll()
+
+    def _poll(self) -> None:
+        if self.pending is None:
+            return
+        if all(pub.get_subscription_count() >= n for pub, n in self.needs.items()):
+            self.ack_pub.publish(wire.control({"node": self.node.get_name(), "episode": self.pending["episode"]}))
+            self.pending = None
+
+
+def make_executor(events: bool = False):
+    """The single-threaded executor; ``NCS_EXECUTOR=events`` tries rclpy's experimental
+    EventsExecutor, which in rclpy 7.1 here neither ran steady-clock timers nor answered parameter
+    services, so it is not the default."""
+    import os
+    if events or os.environ.get("NCS_EXECUTOR") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:
+            pass
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
+
+
+def _interrupt(*_a) -> None:
+    raise KeyboardInterrupt  # leaves rclpy.spin through the clean-stop path
+
+
+def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
+    """Init rclpy, spin the node until shutdown or SIGTERM/SIGINT, exit 0 on a clean stop."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        signal.signal(signal.SIGTERM, _interrupt)
+        from rclpy.clock import Clock, ClockType
+        # wake the executor now and then so that Python-level signal handlers get to run
+        node.create_timer(0.1, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        rclpy.spin(node, executor=make_executor(events))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # a node that fails says why, on stderr, and exits non-zero
+        print(f"{getattr(node, 'get_name', lambda: 'node')()}: {type(exc).__name__}: {exc}", file=sys.stderr,
+              flush=True)
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def episode_of(msg) -> dict:
+    d = json.loads(msg.data)
+    if "episode" not in d or "seeds" not in d:
+        raise ValueError(f"episode message: expected keys episode, seeds; got {sorted(d)}")
+    return d

@@ -1,0 +1,58 @@
+"""How the loop's data travel as ROS 2 messages (std_msgs/Float64MultiArray, std_msgs/String).
+
+Every data message is a ``std_msgs/msg/Float64MultiArray`` whose first dimension is a 2-element
+header ``[index, t]`` (the sampling instant ``k`` and its simulated time in seconds), followed by
+the payload as further dimensions:
+
+================  =========================================  ============================
+topic             payload dims                                meaning
+================  =========================================  ============================
+``sensor``        ``lanes (L)``                               y of every lane at instant k
+``command``       ``lanes (L)``                               u of every lane at instant k
+``sc_delivered``  ``field (4: lane, stamp, tick, value)`` x n  accepted measurement packets
+``ca_delivered``  ``field (4)`` x n                           accepted command packets
+``plant_ticks``   ``lanes (L)`` x ``ticks (m)``               y at every plant tick of period k
+================  =========================================  ============================
+
+Control messages (``episode``, ``ack``, ``go``, ``done``) are ``std_msgs/msg/String`` holding JSON.
+Only ROS nodes import this module (it needs std_msgs); the models never do.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+HEADER = 2
+
+
+def encode(index: int, t: float, payload: np.ndarray, labels: tuple[str, ...]):
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    payload = np.ascontiguousarray(payload, dtype=np.float64)
+    msg = Float64MultiArray()
+    dims = [MultiArrayDimension(label="header", size=HEADER, stride=HEADER + payload.size)]
+    stride = payload.size
+    for lab, n in zip(labels, payload.shape):
+        dims.append(MultiArrayDimension(label=lab, size=int(n), stride=int(stride)))
+        stride = stride // max(int(n), 1) if n else 0
+    msg.layout.dim = dims
+    import array
+    buf = np.concatenate([[float(index), float(t)], payload.ravel()])
+    msg.data = array.array("d", buf.tobytes())
+    return msg
+
+
+def decode(msg) -> tuple[int, float, np.ndarray]:
+    """``(index, t, payload)`` with the payload reshaped to its dims."""
+    data = np.asarray(msg.data, dtype=np.float64)
+    shape = tuple(int(d.size) for d in msg.layout.dim[1:])
+    return int(data[0]), float(data[1]), data[HEADER:].reshape(shape)
+
+
+def control(obj: dict):
+    from std_msgs.msg import String
+    return String(data=json.dumps(obj))
+
+
+def uncontrol(msg) -> dict:
+    return json.loads(msg.data)

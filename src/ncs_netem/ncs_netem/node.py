@@ -1,0 +1,94 @@
+"""The network-emulator relay node: both paths of the loop, for every lane.
+
+It holds each packet for its random delay, loses it with its probability and applies the
+time-stamp filter of the receiving end: the same channel objects as the engine
+(:class:`ncs_netem.lanes.LaneRelay` over :func:`ncs_netem.schedule`), seeded per lane with the
+episode's seeds. On ``sensor`` k it releases the measurements that arrived by tick k m
+(``sc_delivered``); on ``command`` k, the commands that land in ticks k m .. k m + m - 1
+(``ca_delivered``). Per-path packet counts are published with ``done``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+
+from ncs_core import TimeGrid, wire
+from ncs_core.rosnode import Handshake, episode_of, qos, spin_main
+
+from . import delay as dl
+from .channel import COUNT_FIELDS, ChannelSpec, PathArrays
+from .lanes import LaneRelay
+from .rng import STREAM_CA, STREAM_SC
+
+
+class NetemNode(Node):
+    def __init__(self):
+        super().__init__("netem")
+        d = self.declare_parameter
+        for path in ("sc", "ca"):
+            d(f"delay_{path}", "uniform:0:0.1", ParameterDescriptor(description=f"{path} delay law (ncs_netem.delay.parse)"))
+            d(f"drop_{path}", 0.1, ParameterDescriptor(description=f"{path} drop probability in [0, 1]"))
+            d(f"tso_{path}", True, ParameterDescriptor(description=f"{path} time-stamp ordered buffer"))
+        d("arrival", "exclusive", ParameterDescriptor(description="exclusive | inclusive"))
+        d("Ts", 0.01)
+        d("h", 0.001)
+        d("horizon", 40.0)
+        from std_msgs.msg import Float64MultiArray, String
+        q = qos()
+        self.sc_pub = self.create_publisher(Float64MultiArray, "sc_delivered", q)
+        self.ca_pub = self.create_publisher(Float64MultiArray, "ca_delivered", q)
+        self.done_pub = self.create_publisher(String, "done", q)
+        ack = self.create_publisher(String, "ack", q)
+        self.create_subscription(String, "episode", self.on_episode, q)
+        self.create_subscription(Float64MultiArray, "sensor", self.on_sensor, q)
+        self.create_subscription(Float64MultiArray, "command", self.on_command, q)
+        self.hs = Handshake(self, {self.sc_pub: 2, self.ca_pub: 2}, ack)
+        self.sc = self.ca = None
+
+    def channel(self, path: str) -> ChannelSpec:
+        p = self.get_parameter
+        return ChannelSpec(dl.parse(p(f"delay_{path}").value), p(f"drop_{path}").value, bool(p(f"tso_{path}").value),
+                           p("arrival").value)
+
+    def on_episode(self, msg) -> None:
+        ep = episode_of(msg)
+        p = self.get_parameter
+        g = TimeGrid(p("Ts").value, p("h").value, p("horizon").value)
+        self.g = g
+        seeds = [int(s) for s in ep["seeds"]]
+        args = (seeds, g.n_samples, g.m, g.h, g.n_ticks)
+        self.sc = LaneRelay(PathArrays.of(self.channel("sc"), STREAM_SC), *args)
+        self.ca = LaneRelay(PathArrays.of(self.channel("ca"), STREAM_CA), *args)
+        self.episode = ep["episode"]
+        self.hs.request(ep)
+
+    def on_sensor(self, msg) -> None:
+        if self.sc is None:
+            return
+        k, t, y = wire.decode(msg)
+        self.sc.send(k, y)
+        rows = self.sc.release(k * self.g.m)
+        self.sc_pub.publish(wire.encode(k, t, rows, ("field", "packets")))
+
+    def on_command(self, msg) -> None:
+        if self.ca is None:
+            return
+        k, t, u = wire.decode(msg)
+        self.ca.send(k, u)
+        g = self.g
+        rows = self.ca.release(k * g.m + g.m - 1)
+        self.ca_pub.publish(wire.encode(k, t, rows, ("field", "packets")))
+        if k == g.n_samples - 1:
+            counts = {"sc": self.sc.counts_array().tolist(), "ca": self.ca.counts_array().tolist(),
+                      "fields": list(COUNT_FIELDS)}
+            self.done_pub.publish(wire.control({"episode": self.episode, "node": "netem", "counts": counts}))
+
+
+def main(args=None) -> int:
+    return spin_main(NetemNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

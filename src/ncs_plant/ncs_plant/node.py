@@ -1,0 +1,130 @@
+"""The plant node: simulates the plant, samples the sensor, applies actuator commands on arrival,
+and publishes ``/clock`` as the simulation's time master.
+
+Per sampling period ``k`` it publishes ``/clock = k Ts`` and ``sensor`` (y of every lane), waits
+for the relay's ``ca_delivered`` of period k (the commands that land in ticks ``k m .. k m + m - 1``),
+advances m ticks and publishes ``plant_ticks``; after the last period it publishes the final
+sample and ``done``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+
+from ncs_core import TimeGrid, wire
+from ncs_core.rosnode import Handshake, episode_of, qos, spin_main
+
+from .discrete import DiscretePlant
+from .presets import preset
+from .simulator import PlantSimulator
+from .transfer_function import TransferFunction
+
+
+class PlantNode(Node):
+    def __init__(self):
+        super().__init__("plant")
+        d = self.declare_parameter
+        d("plant", "P1")
+        d("num", [0.0])
+        d("den", [0.0])
+        d("delay", 0.0)
+        d("Ts", 0.01)
+        d("h", 0.001)
+        d("horizon", 40.0)
+        d("disturbance_size", 0.0)
+        d("disturbance_start", 0.0)
+        d("divergence_bound", 1e3)
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Float64MultiArray, String
+        q = qos()
+        self.clock_pub = self.create_publisher(Clock, "/clock", q)
+        self.sensor_pub = self.create_publisher(Float64MultiArray, "sensor", q)
+        self.ticks_pub = self.create_publisher(Float64MultiArray, "plant_ticks", q)
+        self.done_pub = self.create_publisher(String, "done", q)
+        ack = self.create_publisher(String, "ack", q)
+        self.create_subscription(String, "episode", self.on_episode, q)
+        self.create_subscription(String, "go", self.on_go, q)
+        self.create_subscription(Float64MultiArray, "ca_delivered", self.on_commands, q)
+        self.hs = Handshake(self, {self.sensor_pub: 2, self.ticks_pub: 1, self.done_pub: 1}, ack)
+        self.sim = None
+
+    def _tf(self) -> TransferFunction:
+        p = self.get_parameter
+        name = p("plant").value
+        if name and name != "custom":
+            return preset(name)
+        return TransferFunction(p("num").value, p("den").value, p("delay").value, name="custom")
+
+    def on_episode(self, msg) -> None:
+        ep = episode_of(msg)
+        p = self.get_parameter
+        self.grid = TimeGrid(p("Ts").value, p("h").value, p("horizon").value)
+        self.L = len(ep["seeds"])
+        self.sim = PlantSimulator(DiscretePlant.from_tf(self._tf(), self.grid.h), self.L)
+        self.held = np.zeros(self.L)
+        self.alive = np.ones(self.L, bool)
+        self.k = 0
+        self.episode = ep["episode"]
+        size = p("disturbance_size").value
+        self.jd = int(round(p("disturbance_start").value / self.grid.h)) if size else -1
+        self.dsize = size
+        self.bound = p("divergence_bound").value
+        self.hs.request(ep)
+
+    def on_go(self, msg) -> None:
+        if self.sim is not None and wire.uncontrol(msg).get("episode") == self.episode:
+            self._sample()
+
+    def _publish_clock(self, t: float) -> None:
+        from rosgraph_msgs.msg import Clock
+        c = Clock()
+        c.clock.sec = int(t)
+        c.clock.nanosec = int(round((t - int(t)) * 1e9))
+        self.clock_pub.publish(c)
+
+    def _sample(self) -> None:
+        g, k = self.grid, self.k
+        t = k * g.Ts
+        self._publish_clock(t)
+        y = self.sim.sample()
+        bad = self.alive & ((np.abs(y) > self.bound) | ~np.isfinite(y)) & (k < g.n_samples)
+        if bad.any():
+            self.alive &= ~bad
+            self.sim.reset_lanes(bad)
+        if k == g.n_samples:
+            self.ticks_pub.publish(wire.encode(k, t, y[:, None], ("lanes", "ticks")))
+            self.done_pub.publish(wire.control({"episode": self.episode, "node": "plant"}))
+            self.sim = None
+            return
+        self.sensor_pub.publish(wire.encode(k, t, y, ("lanes",)))
+
+    def on_commands(self, msg) -> None:
+        if self.sim is None:
+            return
+        k, _, rows = wire.decode(msg)
+        g = self.grid
+        m = g.m
+        lane, tick, val = rows[0].astype(int), rows[2].astype(int), rows[3]
+        y = np.empty((self.L, m))
+        i = 0
+        for off in range(m):
+            j = k * m + off
+            while i < lane.size and tick[i] <= j:
+                self.held[lane[i]] = val[i]
+                i += 1
+            applied = np.where(self.alive, self.held + (self.dsize if 0 <= self.jd <= j else 0.0), 0.0)
+            self.sim.push(applied)
+            y[:, off] = self.sim.output()
+            self.sim.advance()
+        self.ticks_pub.publish(wire.encode(k, k * g.Ts, y, ("lanes", "ticks")))
+        self.k += 1
+        self._sample()
+
+
+def main(args=None) -> int:
+    return spin_main(PlantNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())
