@@ -25,7 +25,9 @@ NODE_MODULES = {
     "controller": "ncs_controller.node",
     "netem": "ncs_netem.node",
     "recorder": "ncs_bringup.recorder",
+    "tuner": "ncs_tuner.node",
 }
+TESTBED = ("plant", "controller", "netem", "recorder")
 
 
 class NodeFailed(RuntimeError):
@@ -55,7 +57,7 @@ class Launcher:
     """
 
     params: Path
-    nodes: tuple = tuple(NODE_MODULES)
+    nodes: tuple = TESTBED
     ns: str = "/ncs"
     log_dir: Path | None = None
     domain_id: int | None = None
@@ -79,10 +81,13 @@ class Launcher:
             self.procs.append(Proc(name, p, log))
         return self
 
-    def check(self) -> None:
+    def proc(self, name: str) -> Proc:
+        return next(p for p in self.procs if p.name == name)
+
+    def check(self, allow_exit: tuple = ()) -> None:
         for p in self.procs:
             code = p.popen.poll()
-            if code is not None and p.name not in self.exit_codes:
+            if code is not None and p.name not in self.exit_codes and not (p.name in allow_exit and code == 0):
                 self.exit_codes[p.name] = code
                 raise NodeFailed(p.name, code, p.tail())
 
@@ -121,7 +126,7 @@ class Launcher:
 class Session:
     """Launcher + an in-process driver node: ``with Session(params) as s: s.episode(seeds)``."""
 
-    def __init__(self, params: Path, ns: str = "/ncs", log_dir: Path | None = None, nodes=tuple(NODE_MODULES)):
+    def __init__(self, params: Path, ns: str = "/ncs", log_dir: Path | None = None, nodes=TESTBED):
         self.launcher = Launcher(Path(params), nodes, ns, log_dir)
         self.ns = ns
 

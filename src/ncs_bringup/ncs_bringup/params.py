@@ -28,6 +28,8 @@ KEYS = {
     "netem": {"delay_sc", "delay_ca", "drop_sc", "drop_ca", "tso_sc", "tso_ca", "arrival", "Ts", "h", "horizon",
               "use_sim_time"},
     "recorder": {"out_dir", "use_sim_time"},
+    "tuner": {"params_file", "controller", "algorithm", "generations", "population", "repeats", "seed",
+              "reeval_seeds", "out_dir", "bounds", "use_sim_time"},
 }
 
 

@@ -52,6 +52,8 @@ class RecorderNode(Node):
             self.subs.append(self.create_subscription(_type(typ), topic, cb, q, raw=True))
         self.create_subscription(String, "episode", self.on_episode, q)
         self.create_subscription(String, "done", self.on_done, q)
+        from ncs_core.rosnode import Handshake
+        self.hs = Handshake(self, {self.rec_pub: 1}, self.ack_pub)
 
     def _now_ns(self) -> int:
         return int(self.get_clock().now().nanoseconds)
@@ -65,7 +67,7 @@ class RecorderNode(Node):
         self.final = out / f"{ep.get('name', 'episode_%d' % ep['episode'])}.mcap"
         self.part = self.final.with_name(self.final.name + ".part")
         self.fh = open(self.part, "wb")
-        self.writer = Writer(self.fh)
+        self.writer = Writer(self.fh, chunk_size=128 * 1024)  # small chunks: a cut file loses little
         self.writer.start(profile="ros2", library="ncs-testbed recorder")
         self.channels = {}
         for topic, typ in RECORDED.items():
@@ -73,11 +75,17 @@ class RecorderNode(Node):
             full = topic if topic.startswith("/") else f"{self.get_namespace().rstrip('/')}/{topic}"
             self.channels[topic] = self.writer.register_channel(topic=full, message_encoding="cdr", schema_id=sid)
         self.writer.add_metadata("ncs_episode", {"config": json.dumps(ep)})
+        from rclpy.serialization import serialize_message
+        t = self._now_ns()
+        self.writer.add_message(channel_id=self.channels["episode"], log_time=t, publish_time=t,
+                                data=serialize_message(msg), sequence=0)
         self.episode = ep["episode"]
         self.waiting = {"plant", "netem"}
+        self.expected: dict = {}
+        self.got = {t: 0 for t in RECORDED}
         self.seq = 0
         self.counts = None
-        self.ack_pub.publish(wire.control({"node": self.get_name(), "episode": ep["episode"]}))
+        self.hs.request(ep)
 
     def on_raw(self, topic: str, data: bytes) -> None:
         if self.writer is None:
@@ -86,6 +94,9 @@ class RecorderNode(Node):
         self.writer.add_message(channel_id=self.channels[topic], log_time=t, publish_time=t, data=bytes(data),
                                 sequence=self.seq)
         self.seq += 1
+        self.got[topic] += 1
+        if not self.waiting:
+            self._maybe_finish()
 
     def on_done(self, msg) -> None:
         if self.writer is None:
@@ -95,12 +106,19 @@ class RecorderNode(Node):
             return
         if d.get("node") == "netem":
             self.counts = d.get("counts")
+        self.expected.update(d.get("messages", {}))
         self.waiting.discard(d.get("node"))
-        if not self.waiting:
-            if self.counts is not None:
-                self.writer.add_metadata("ncs_counts", {"counts": json.dumps(self.counts)})
-            path = self._close(final=True)
-            self.rec_pub.publish(wire.control({"episode": self.episode, "path": str(path)}))
+        self._maybe_finish()
+
+    def _maybe_finish(self) -> None:
+        """Close once both producers said done and every message they announced has arrived
+        (topics are not ordered with respect to each other)."""
+        if self.waiting or any(self.got.get(t, 0) < n for t, n in self.expected.items()):
+            return
+        if self.counts is not None:
+            self.writer.add_metadata("ncs_counts", {"counts": json.dumps(self.counts)})
+        path = self._close(final=True)
+        self.rec_pub.publish(wire.control({"episode": self.episode, "path": str(path)}))
 
     def _close(self, final: bool):
         if self.writer is None:

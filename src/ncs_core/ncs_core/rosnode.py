@@ -45,7 +45,9 @@ class Handshake:
     def _poll(self) -> None:
         if self.pending is None:
             return
-        if all(pub.get_subscription_count() >= n for pub, n in self.needs.items()):
+        # the ack itself must reach the driver too: wait for its subscription as well
+        if self.ack_pub.get_subscription_count() >= 1 and \
+                all(pub.get_subscription_count() >= n for pub, n in self.needs.items()):
             self.ack_pub.publish(wire.control({"node": self.node.get_name(), "episode": self.pending["episode"]}))
             self.pending = None
 

@@ -82,7 +82,8 @@ class NetemNode(Node):
         if k == g.n_samples - 1:
             counts = {"sc": self.sc.counts_array().tolist(), "ca": self.ca.counts_array().tolist(),
                       "fields": list(COUNT_FIELDS)}
-            self.done_pub.publish(wire.control({"episode": self.episode, "node": "netem", "counts": counts}))
+            self.done_pub.publish(wire.control({"episode": self.episode, "node": "netem", "counts": counts,
+                                                "messages": {"sc_delivered": k + 1, "ca_delivered": k + 1}}))
 
 
 def main(args=None) -> int:

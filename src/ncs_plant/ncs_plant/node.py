@@ -93,7 +93,8 @@ class PlantNode(Node):
             self.sim.reset_lanes(bad)
         if k == g.n_samples:
             self.ticks_pub.publish(wire.encode(k, t, y[:, None], ("lanes", "ticks")))
-            self.done_pub.publish(wire.control({"episode": self.episode, "node": "plant"}))
+            self.done_pub.publish(wire.control({"episode": self.episode, "node": "plant",
+                                                "messages": {"plant_ticks": k + 1, "sensor": k, "/clock": k + 1}}))
             self.sim = None
             return
         self.sensor_pub.publish(wire.encode(k, t, y, ("lanes",)))

@@ -1,0 +1,124 @@
+"""``ncs launch episode|tune`` and ``ncs replay``: the distributed testbed from the command line."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _loop_and_params(a):
+    from ncs_engine.cli_common import loop_from_args
+    from .params import loop_from_params
+    if a.params_file:
+        loop, P = loop_from_params(a.params_file)
+    else:
+        loop, P = loop_from_args(a), None
+    if getattr(a, "params", None):
+        P = np.atleast_2d(np.array(a.params + ([1.0, 1.0] if len(a.params) == 3 else []), float))
+    if P is None:
+        P = np.array([[2.598099, 1.329863, 0.049072, 1.0, 1.0]])
+    return loop, P
+
+
+def cmd_launch(a: argparse.Namespace) -> int:
+    from ncs_engine import mean_ci, simulate
+    from .launch import NodeFailed, Launcher, Session
+    from .params import node_params, write_params
+    from .score import score
+    loop, P = _loop_and_params(a)
+    out = Path(a.out)
+    seeds = np.arange(a.seed0, a.seed0 + a.lanes)
+    P = np.repeat(P, a.lanes, axis=0) if P.shape[0] == 1 else P
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "recordings")))
+    if a.mode == "tune":
+        import yaml
+        d = yaml.safe_load(Path(pf).read_text())
+        d["/ncs/tuner"] = {"ros__parameters": {"params_file": str(pf), "controller": a.controller,
+                                               "algorithm": a.algorithm, "generations": a.generations,
+                                               "population": a.population, "repeats": a.repeats, "seed": a.seed0,
+                                               "reeval_seeds": a.reeval_seeds, "out_dir": str(out)}}
+        write_params(pf, d)
+        try:
+            with Launcher(pf, nodes=("plant", "controller", "netem", "recorder", "tuner"),
+                          log_dir=out / "logs") as L:
+                tuner = L.proc("tuner")
+                while tuner.popen.poll() is None:
+                    L.check(allow_exit=("tuner",))
+                    time.sleep(0.2)
+                code = tuner.popen.returncode
+                if code != 0:
+                    raise NodeFailed("tuner", code, tuner.tail())
+        except NodeFailed as exc:
+            print(f"ncs launch tune: {exc}", file=sys.stderr)
+            return 1
+        print(Path(out / "logs" / "tuner.log").read_text().splitlines()[-1])
+        print(f"exit codes: {L.exit_codes}; result: {out / 'result.json'}")
+        return 0 if all(c == 0 for c in L.exit_codes.values()) else 1
+    try:
+        with Session(pf, log_dir=out / "logs") as s:
+            s.driver.set_controller(P)
+            rec = s.driver.run_episode(seeds, loop.to_dict(), P, name="episode")
+    except NodeFailed as exc:
+        print(f"ncs launch episode: {exc}", file=sys.stderr)
+        return 1
+    codes = s.launcher.exit_codes
+    sc = score(rec["path"])
+    mu, lo, hi = mean_ci(sc["J"])
+    print(f"episode over DDS: {a.lanes} lanes, {loop.grid.T:g} s simulated in {rec['wall_s']:.1f} s wall "
+          f"({loop.grid.T / rec['wall_s']:.1f}x real time)")
+    print(f"J from the MCAP recording: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}]   ({rec['path']})")
+    b = simulate(loop, P, seeds)
+    rel = float(np.max(np.abs(sc["J"] - b.J) / np.abs(b.J)))
+    same = bool(np.array_equal(sc["counts"], b.counts))
+    print(f"in-process engine, same seeds: max relative difference in J {rel:.2e}; packet counts "
+          f"{'identical' if same else 'DIFFER'}")
+    print(f"exit codes: {codes}")
+    return 0 if all(c == 0 for c in codes.values()) and rel <= 1e-9 and same else 1
+
+
+def cmd_replay(a: argparse.Namespace) -> int:
+    from .replay import recover, replay
+    from .score import score
+    path = Path(a.recording)
+    if a.recover:
+        path, n = recover(path)
+        print(f"recovered {n} messages into {path}")
+    if not a.no_publish:
+        from .dds import apply_local_env
+        apply_local_env()
+        n = replay(path, a.rate)
+        print(f"re-published {n} messages from {path}")
+    sc = score(path)
+    from ncs_engine import mean_ci
+    mu, lo, hi = mean_ci(sc["J"])
+    print(f"J re-scored from {path}: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}] over {len(sc['J'])} lanes")
+    return 0
+
+
+def register(sub) -> None:
+    from ncs_engine.cli_common import add_loop_args
+    p = sub.add_parser("launch", help="run the distributed ROS 2 testbed (nodes over DDS, recorded to MCAP)")
+    p.add_argument("mode", choices=("episode", "tune"))
+    add_loop_args(p)
+    p.add_argument("--params-file", help="ROS 2 parameter file (e.g. ros2_ws/config/paper.yaml)")
+    p.add_argument("--params", type=float, nargs="+", help="Kp Ki Kd [lambda mu] for every lane")
+    p.add_argument("--lanes", type=int, default=20)
+    p.add_argument("--seed0", type=int, default=0)
+    p.add_argument("--controller", choices=("pid", "fopid"), default="fopid")
+    p.add_argument("--algorithm", default="DE/rand/1")
+    p.add_argument("--generations", type=int, default=3)
+    p.add_argument("--population", type=int, default=6)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--reeval-seeds", type=int, default=10)
+    p.add_argument("--out", default="out/launch")
+    p.set_defaults(func=cmd_launch)
+    p = sub.add_parser("replay", help="re-publish a recording on its own clock and re-score it")
+    p.add_argument("recording")
+    p.add_argument("--rate", type=float, default=0.0, help="times real time (0: as fast as possible)")
+    p.add_argument("--recover", action="store_true", help="rebuild a cut-short recording first")
+    p.add_argument("--no-publish", action="store_true", help="only (recover and) re-score")
+    p.set_defaults(func=cmd_replay)

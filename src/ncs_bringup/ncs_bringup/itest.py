@@ -1,0 +1,168 @@
+"""Integration scenarios for the testbed, in launch_testing's shape, run by tests/test_ros.py.
+
+Each scenario starts the real node processes (inside the private network namespace the test
+created), waits until they are ready, runs its active checks, shuts down and reports every exit
+code; the result is printed as one JSON line for the test to assert on.
+
+    python -m ncs_bringup.itest episode|fault|tune OUT_DIR
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ncs_core import TimeGrid
+from ncs_engine import LoopSpec, simulate
+
+from .launch import NodeFailed, Session
+from .params import node_params, write_params
+from .score import score
+
+PID = [2.598099, 1.329863, 0.049072, 1.0, 1.0]
+FOPID = [2.522454, 1.470881, 0.182351, 0.989966, 0.766836]
+
+
+def episode(out: Path) -> dict:
+    loop = LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, 3.0))
+    P = np.array([PID, FOPID, PID, FOPID, PID, FOPID])
+    seeds = np.array([1, 2, 3, 4, 2**40, 6])
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
+    res: dict = {}
+    with Session(pf, log_dir=out / "logs") as s:
+        d = s.driver
+        d.set_controller(P)
+        r1 = d.run_episode(seeds, loop.to_dict(), P, name="first")
+        # a parameter out of range is refused with the reason; the running value stays
+        try:
+            d.set_controller(np.array([[2.0, 1.0, 0.0, 2.5, 1.0]]))
+            res["refused"] = None
+        except Exception as exc:
+            res["refused"] = str(exc)
+        fut = d.params.get_parameters(["lambda"])
+        d.spin_until(fut.done, 10, "get_parameters")
+        res["lambda_after_refusal"] = list(fut.result().values[0].double_array_value)
+        P2 = P.copy()
+        P2[:, 0] *= 1.5
+        d.set_controller(P2)
+        r2 = d.run_episode(seeds, loop.to_dict(), P2, name="second")
+    res["exit_codes"] = s.launcher.exit_codes
+    sc1, sc2 = score(r1["path"]), score(r2["path"])
+    b = simulate(loop, P, seeds)
+    res["J_mcap"], res["J_engine"] = sc1["J"].tolist(), b.J.tolist()
+    res["counts_equal"] = bool(np.array_equal(sc1["counts"], b.counts))
+    res["J2_mcap"], res["J2_engine"] = sc2["J"].tolist(), simulate(loop, P2, seeds).J.tolist()
+    res["topics"] = sc1["topics"]
+    res["path"] = r1["path"]
+    # the recording opens with both independent readers
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(r1["path"], "rb") as f:
+        summ = make_reader(f, decoder_factories=[DecoderFactory()]).get_summary()
+        res["mcap_counts"] = {summ.channels[c].topic: n for c, n in summ.statistics.channel_message_counts.items()}
+    from rosbags.highlevel import AnyReader
+    with AnyReader([Path(r1["path"])]) as reader:
+        res["rosbags_counts"] = {c.topic: c.msgcount for c in reader.connections}
+        first = next(reader.messages(connections=[c for c in reader.connections if c.topic.endswith("/command")]))
+        res["rosbags_first_command_len"] = len(reader.deserialize(first[2], first[0].msgtype).data)
+    return res
+
+
+def fault(out: Path) -> dict:
+    loop = LoopSpec.paper("P1")
+    P = np.array([PID] * 4)
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
+    res: dict = {}
+    s = Session(pf, log_dir=out / "logs")
+    try:
+        with s:
+            s.driver.set_controller(P)
+            victim = s.launcher.proc("controller")
+            t0 = time.monotonic()
+
+            def kill_later():
+                if victim.popen.poll() is None and time.monotonic() - t0 > 2.0:
+                    os.kill(victim.popen.pid, signal.SIGKILL)
+                s.launcher.check()
+            s.driver.watchdog = kill_later
+            s.driver.run_episode(np.arange(4), loop.to_dict(), P, name="killed")
+            res["error"] = None
+    except NodeFailed as exc:
+        res["error"] = {"node": exc.name, "code": exc.code}
+    res["exit_codes"] = s.launcher.exit_codes
+    res["alive_after"] = [p.name for p in s.launcher.procs if p.popen.poll() is None]
+    part = out / "rec" / "killed.mcap.part"
+    res["part_exists"] = part.exists()
+    if part.exists():
+        from .replay import recover
+        rec, n = recover(part)
+        res["recovered_messages"] = n
+        from mcap.reader import make_reader
+        with open(rec, "rb") as f:
+            st = make_reader(f).get_summary().statistics
+            res["recovered_summary_messages"] = st.message_count
+    return res
+
+
+def tune_resume(out: Path) -> dict:
+    """A tuning run over DDS killed after its first generations, restarted: it resumes from its
+    checkpoint and ends where an uninterrupted in-process run with the same seeds ends."""
+    import yaml
+    from ncs_tuner import TuningProblem, tune
+    from .launch import Launcher
+    from .solver_state import checkpoint_generation
+    loop = LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, 2.0))
+    bounds = [[1.5, 4.0], [0.5, 2.5], [0.0, 0.2]]  # a region of stable PIDs: real J values are compared
+    budget = dict(controller="pid", algorithm="DE/rand/1", generations=4, population=4, repeats=2, seed=0,
+                  reeval_seeds=4, bounds=[v for b in bounds for v in b])
+    ref = tune(TuningProblem(loop, "pid", bounds=bounds, repeats=2, seed=0), "DE/rand/1", pop_size=4, generations=4,
+               seed=0, reeval_seeds=4)
+    pf = write_params(out / "params.yaml", node_params(loop, np.array([PID]), str(out / "rec")))
+    d = yaml.safe_load(pf.read_text())
+    d["/ncs/tuner"] = {"ros__parameters": {"params_file": str(pf), "out_dir": str(out), **budget}}
+    write_params(pf, d)
+    ck = out / "checkpoint.ckpt"
+    res: dict = {}
+    nodes = ("plant", "controller", "netem", "recorder", "tuner")
+    with Launcher(pf, nodes=nodes, log_dir=out / "logs1") as L:
+        tuner = L.proc("tuner")
+        t0 = time.monotonic()
+        while tuner.popen.poll() is None and time.monotonic() - t0 < 120:
+            if ck.exists() and checkpoint_generation(ck) >= 2:
+                os.kill(tuner.popen.pid, signal.SIGKILL)
+                break
+            time.sleep(0.05)
+        tuner.popen.wait()
+        res["killed_at_generation"] = checkpoint_generation(ck) if ck.exists() else None
+    res["first_exit_codes"] = L.exit_codes
+    with Launcher(pf, nodes=nodes, log_dir=out / "logs2") as L2:
+        tuner = L2.proc("tuner")
+        t0 = time.monotonic()
+        while tuner.popen.poll() is None:
+            L2.check(allow_exit=("tuner",))
+            if time.monotonic() - t0 > 180:
+                raise TimeoutError("the resumed tuning run did not finish in 180 s:\n" + tuner.tail())
+            time.sleep(0.1)
+    res["second_exit_codes"] = L2.exit_codes
+    r = json.loads((out / "result.json").read_text())
+    res["x_ros"], res["fun_ros"], res["nfev_ros"] = r["x_search"], r["J_search"], r["nfev"]
+    res["x_ref"], res["fun_ref"], res["nfev_ref"] = ref.result.x.tolist(), ref.result.fun, ref.result.nfev
+    res["history_gens"] = [h["gen"] for h in r["history"]]
+    return res
+
+
+def main() -> int:
+    name, out = sys.argv[1], Path(sys.argv[2])
+    out.mkdir(parents=True, exist_ok=True)
+    res = {"episode": episode, "fault": fault, "tune": tune_resume}[name](out)
+    print("ITEST " + json.dumps(res, default=str), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

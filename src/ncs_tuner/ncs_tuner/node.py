@@ -1,0 +1,108 @@
+"""The tuner node: DE (or the GA) over distributed episodes.
+
+Each generation is one episode of the testbed whose lanes are the candidates times the repeats:
+the node sets the controller's parameters through its parameter services, starts the episode,
+and scores every lane from the episode's MCAP recording (not from in-memory values). The solver,
+its checkpoints and its re-evaluation are the ones of the in-process tuner, so a killed tuning
+run resumes at its last completed generation.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+
+from ncs_core.rosnode import spin_main
+
+from .problem import REEVAL, SEARCH, TuningProblem
+
+
+class DistributedProblem(TuningProblem):
+    """A :class:`TuningProblem` whose episodes run on the ROS 2 testbed."""
+
+    driver = None
+
+    def _run(self, P: np.ndarray, seeds: np.ndarray, name: str) -> np.ndarray:
+        from ncs_bringup.score import score
+        self.driver.set_controller(P)
+        rec = self.driver.run_episode(seeds, self.loop.to_dict(), P, name=name)
+        return score(rec["path"])["J"]
+
+    def evaluate(self, X, generation):
+        X = np.atleast_2d(np.asarray(X, float))
+        n, R = X.shape[0], self.repeats
+        s = np.tile(self.seeds(SEARCH, generation, R), n) if self.crn else self.seeds(SEARCH, generation, n * R)
+        J = self._run(np.repeat(self.params(X), R, axis=0), s, f"gen_{generation:04d}").reshape(n, R)
+        self.episodes += n * R
+        return J.mean(axis=1), J
+
+    def reevaluate(self, X, n_seeds=100, index=0):
+        X = np.atleast_2d(np.asarray(X, float))
+        s = np.tile(self.seeds(REEVAL, index, n_seeds), X.shape[0])
+        return self._run(np.repeat(self.params(X), n_seeds, axis=0), s, f"reeval_{index}").reshape(X.shape[0], n_seeds)
+
+
+class TunerNode(Node):
+    def __init__(self):
+        super().__init__("tuner")
+        d = self.declare_parameter
+        d("params_file", "")
+        d("controller", "fopid")
+        d("algorithm", "DE/rand/1")
+        d("generations", 200)
+        d("population", 20)
+        d("repeats", 5)
+        d("seed", 0)
+        d("reeval_seeds", 20)
+        d("out_dir", "out/ros_tune")
+        d("bounds", [0.0], ParameterDescriptor(description="low/high pairs for Kp Ki Kd [lambda mu]; [0.0] = defaults"))
+        from ncs_bringup.driver import Driver
+        self.driver = Driver(self, self.get_namespace())
+
+    def run(self) -> None:
+        from ncs_bringup.params import loop_from_params
+        from .tune import progress_printer, tune
+        p = lambda n: self.get_parameter(n).value  # noqa: E731
+        loop, _ = loop_from_params(p("params_file"))
+        b = list(p("bounds"))
+        bounds = np.array(b).reshape(-1, 2) if len(b) > 1 else None
+        prob = DistributedProblem(loop, p("controller"), bounds=bounds, repeats=p("repeats"), seed=p("seed"))
+        prob.driver = self.driver
+        self.driver.wait_ready(60.0)
+        out = Path(p("out_dir"))
+        out.mkdir(parents=True, exist_ok=True)
+        rep = tune(prob, p("algorithm"), pop_size=p("population"), generations=p("generations"), seed=p("seed"),
+                   checkpoint=out / "checkpoint.ckpt", reeval_seeds=p("reeval_seeds"),
+                   callback=progress_printer(every=1))
+        tmp = out / "result.json.tmp"
+        tmp.write_text(json.dumps({"runtime": "ros2", **rep.to_dict()}, indent=1))
+        tmp.replace(out / "result.json")
+        mu, lo, hi = rep.J()
+        print(f"tuner: best {rep.x.tolist()}  J {mu:.4f} [{lo:.4f}, {hi:.4f}]", flush=True)
+
+
+def main(args=None) -> int:
+    import rclpy
+    import sys
+    rclpy.init(args=args)
+    node = TunerNode()
+    code = 0
+    try:
+        node.run()
+    except KeyboardInterrupt:
+        code = 130
+    except Exception as exc:
+        print(f"tuner: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())

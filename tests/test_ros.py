@@ -1,0 +1,144 @@
+"""The distributed ROS 2 testbed, end to end, in launch_testing's shape.
+
+Every scenario runs the real node processes inside a private network namespace that the test
+creates (``unshare -n``, then ``ip link set lo up``): DDS traffic cannot leave it. The scenario
+(``ncs_bringup.itest``) starts the nodes, waits until they are ready, runs its active checks,
+shuts down and reports every exit code; this file asserts on its report.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ncs_core.errors import NCSConfigError, NCSValueError
+
+pytestmark = pytest.mark.ros
+
+
+def _netns_ok() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    r = subprocess.run(["unshare", "-n", "bash", "-c", "ip link set lo up"], capture_output=True)
+    return r.returncode == 0
+
+
+NETNS = _netns_ok()
+needs_netns = pytest.mark.skipif(not NETNS, reason="needs 'unshare -n' (root) for a private network namespace")
+
+
+def run_scenario(name: str, out: Path, timeout: float = 400) -> dict:
+    cmd = f"ip link set lo up && exec {sys.executable} -m ncs_bringup.itest {name} {out}"
+    r = subprocess.run(["unshare", "-n", "bash", "-c", cmd], capture_output=True, text=True, timeout=timeout)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("ITEST ")]
+    assert r.returncode == 0 and lines, f"scenario {name} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    return json.loads(lines[-1][6:])
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    if not NETNS:
+        pytest.skip("needs a private network namespace")
+    return run_scenario("episode", tmp_path_factory.mktemp("ros_episode"))
+
+
+@needs_netns
+def test_mcap_scored_J_equals_engine_and_counts_match(episode):
+    a, b = np.array(episode["J_mcap"]), np.array(episode["J_engine"])
+    assert np.all(np.abs(a - b) <= 1e-9 * np.abs(b))
+    assert episode["counts_equal"]
+    a2, b2 = np.array(episode["J2_mcap"]), np.array(episode["J2_engine"])
+    assert np.all(np.abs(a2 - b2) <= 1e-9 * np.abs(b2))
+
+
+@needs_netns
+def test_parameter_service_changes_output_and_refuses_out_of_range(episode):
+    assert not np.allclose(episode["J_mcap"], episode["J2_mcap"])  # Kp x 1.5 changed every lane
+    assert "lambda" in episode["refused"] and "expected values in [0, 2]" in episode["refused"]
+    assert episode["lambda_after_refusal"] == [1.0, 0.989966] * 3  # running value unchanged
+
+
+@needs_netns
+def test_recording_opens_with_both_readers_and_holds_every_topic(episode):
+    want = {"/clock": 301, "/ncs/sensor": 300, "/ncs/sc_delivered": 300, "/ncs/command": 300,
+            "/ncs/ca_delivered": 300, "/ncs/plant_ticks": 301, "/ncs/done": 2, "/ncs/episode": 1}
+    assert episode["mcap_counts"] == want
+    assert {k: v for k, v in episode["rosbags_counts"].items()} == want
+    assert episode["rosbags_first_command_len"] == 2 + 6  # header + one value per lane
+
+
+@needs_netns
+def test_every_node_exits_cleanly(episode):
+    assert episode["exit_codes"] == {"plant": 0, "controller": 0, "netem": 0, "recorder": 0}
+
+
+@needs_netns
+def test_killed_controller_is_reported_rest_stopped_recording_recovered(tmp_path):
+    r = run_scenario("fault", tmp_path)
+    assert r["error"] == {"node": "controller", "code": -9}
+    assert r["alive_after"] == []
+    assert all(r["exit_codes"][n] == 0 for n in ("plant", "netem", "recorder"))
+    assert r["part_exists"] and r["recovered_messages"] > 100
+    assert r["recovered_summary_messages"] == r["recovered_messages"]
+
+
+@needs_netns
+def test_tuning_over_dds_killed_and_restarted_resumes_identically(tmp_path):
+    r = run_scenario("tune", tmp_path)
+    assert r["killed_at_generation"] >= 2 and r["first_exit_codes"]["tuner"] == -9
+    assert all(c == 0 for c in r["second_exit_codes"].values())
+    assert r["history_gens"] == [0, 1, 2, 3, 4]
+    assert r["x_ros"] == r["x_ref"] and r["nfev_ros"] == r["nfev_ref"]
+    assert r["fun_ros"] == pytest.approx(r["fun_ref"], rel=1e-9)
+
+
+# ---- bad input, no DDS needed ----------------------------------------------------------------
+
+def test_params_file_errors(tmp_path):
+    from ncs_bringup.params import loop_from_params
+    f = tmp_path / "p.yaml"
+    f.write_text("/ncs/plant:\n  ros__parameters:\n    plant: P1\n    gain: 3\n")
+    with pytest.raises(NCSConfigError, match="gain"):
+        loop_from_params(f)
+    f.write_text("/ncs/camera:\n  ros__parameters: {}\n")
+    with pytest.raises(NCSConfigError, match="camera"):
+        loop_from_params(f)
+    f.write_text("/ncs/plant: [unclosed\n")
+    with pytest.raises(NCSConfigError, match="valid YAML"):
+        loop_from_params(f)
+
+
+def test_repo_params_file_is_the_paper_loop():
+    from ncs_bringup.params import loop_from_params
+    from ncs_engine import LoopSpec
+    loop, P = loop_from_params(Path(__file__).resolve().parents[1] / "ros2_ws" / "config" / "paper.yaml")
+    assert loop.network == LoopSpec.paper("P1").network and loop.plant.name == "P1"
+    assert P.shape == (1, 5)
+
+
+def test_score_refuses_non_mcap_and_truncated(tmp_path):
+    from ncs_bringup.score import score
+    f = tmp_path / "x.mcap"
+    f.write_bytes(b"hello")
+    with pytest.raises(NCSValueError, match="an MCAP file"):
+        score(f)
+    with pytest.raises(NCSValueError, match="existing"):
+        score(tmp_path / "missing.mcap")
+
+
+@needs_netns
+def test_truncated_recording_is_refused_then_recovered(episode, tmp_path):
+    from ncs_bringup.replay import recover
+    from ncs_bringup.score import score
+    data = Path(episode["path"]).read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(NCSValueError):
+        score(cut)
+    rec, n = recover(cut)
+    assert 0 < n < 2000 and rec.exists()
