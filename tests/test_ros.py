@@ -73,6 +73,13 @@ def test_recording_opens_with_both_readers_and_holds_every_topic(episode):
 
 
 @needs_netns
+def test_replay_republishes_the_recording(episode):
+    r = episode["replayed"]
+    assert r["published"] == 301 + 300 * 5 + 2 + 1
+    assert r["commands_heard"] == 300
+
+
+@needs_netns
 def test_every_node_exits_cleanly(episode):
     assert episode["exit_codes"] == {"plant": 0, "controller": 0, "netem": 0, "recorder": 0}
 
@@ -90,7 +97,8 @@ def test_killed_controller_is_reported_rest_stopped_recording_recovered(tmp_path
 @needs_netns
 def test_tuning_over_dds_killed_and_restarted_resumes_identically(tmp_path):
     r = run_scenario("tune", tmp_path)
-    assert r["killed_at_generation"] >= 2 and r["first_exit_codes"]["tuner"] == -9
+    assert r["killed_at_generation"] is not None and r["killed_at_generation"] >= 2, r["first_tuner_log"]
+    assert r["first_exit_codes"]["tuner"] == -9
     assert all(c == 0 for c in r["second_exit_codes"].values())
     assert r["history_gens"] == [0, 1, 2, 3, 4]
     assert r["x_ros"] == r["x_ref"] and r["nfev_ros"] == r["nfev_ref"]

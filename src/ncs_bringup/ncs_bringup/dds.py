@@ -16,14 +16,18 @@ def profile_path() -> Path:
 
 def local_env(domain_id: int | None = None, base: dict | None = None) -> dict:
     """Environment for a node process: localhost discovery, the loopback-only Fast DDS profile,
-    a domain id (default: derived from this process id, so parallel runs do not meet)."""
+    a domain id (default: ``ROS_DOMAIN_ID`` if set, else derived from this process id, so that
+    parallel runs do not meet)."""
     env = dict(os.environ if base is None else base)
     env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)  # let the child's venv bootstrap run
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile_path())
     env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(profile_path())
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
-    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else 1 + os.getpid() % 200)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    elif not env.get("ROS_DOMAIN_ID"):  # keep the user's domain; else one of our own per run
+        env["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 200)
     env.setdefault("ROS_LOG_DIR", str(Path(env.get("TMPDIR", "/tmp")) / "ncs-ros-logs"))
     env["PYTHONUNBUFFERED"] = "1"
     return env

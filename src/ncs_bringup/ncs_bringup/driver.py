@@ -65,7 +65,7 @@ class Driver:
                 and self.go_pub.get_subscription_count() >= 1 and self.params.services_are_ready()
         self.spin_until(ready, timeout, "the nodes " + ", ".join(NODES))
 
-    def set_controller(self, params: np.ndarray, timeout: float = 10.0) -> None:
+    def set_controller(self, params: np.ndarray, timeout: float = 30.0) -> None:
         from rclpy.parameter import Parameter
         P = np.atleast_2d(params)
         values = [Parameter(name, Parameter.Type.DOUBLE_ARRAY, [float(x) for x in P[:, i]])

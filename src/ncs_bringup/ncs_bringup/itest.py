@@ -52,6 +52,8 @@ def episode(out: Path) -> dict:
         d.set_controller(P2)
         r2 = d.run_episode(seeds, loop.to_dict(), P2, name="second")
     res["exit_codes"] = s.launcher.exit_codes
+    # replay: the recording re-published on its own clock, heard by a fresh subscriber
+    res["replayed"] = _replay_heard(r1["path"])
     sc1, sc2 = score(r1["path"]), score(r2["path"])
     b = simulate(loop, P, seeds)
     res["J_mcap"], res["J_engine"] = sc1["J"].tolist(), b.J.tolist()
@@ -71,6 +73,49 @@ def episode(out: Path) -> dict:
         first = next(reader.messages(connections=[c for c in reader.connections if c.topic.endswith("/command")]))
         res["rosbags_first_command_len"] = len(reader.deserialize(first[2], first[0].msgtype).data)
     return res
+
+
+def _replay_heard(path: str) -> dict:
+    import threading
+
+    import rclpy
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray
+
+    from ncs_core.rosnode import qos
+    from .replay import replay
+    rclpy.init()
+    node = Node("replay_listener")
+    got = []
+    node.create_subscription(Float64MultiArray, "/ncs/command", lambda m: got.append(m), qos(keep_all=True))
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            rclpy.spin_once(node, timeout_sec=0.05)
+    th = threading.Thread(target=spin)
+    th.start()
+    time.sleep(1.0)  # discovery
+    try:
+        n = replay_in_process(path)
+    finally:
+        time.sleep(1.0)
+        stop.set()
+        th.join()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return {"published": n, "commands_heard": len(got)}
+
+
+def replay_in_process(path: str) -> int:
+    """Run ``ncs replay`` as its own process (its own rclpy context), as a user would."""
+    import subprocess
+    from .dds import local_env
+    r = subprocess.run([sys.executable, "-m", "ncs_engine.cli", "replay", path, "--rate", "0"],
+                       capture_output=True, text=True, env=local_env(int(os.environ.get("ROS_DOMAIN_ID", "0"))),
+                       timeout=120)
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("re-published")]
+    return int(line[0].split()[1]) if line else -r.returncode
 
 
 def fault(out: Path) -> dict:
@@ -139,6 +184,7 @@ def tune_resume(out: Path) -> dict:
             time.sleep(0.05)
         tuner.popen.wait()
         res["killed_at_generation"] = checkpoint_generation(ck) if ck.exists() else None
+        res["first_tuner_log"] = tuner.tail(8)
     res["first_exit_codes"] = L.exit_codes
     with Launcher(pf, nodes=nodes, log_dir=out / "logs2") as L2:
         tuner = L2.proc("tuner")

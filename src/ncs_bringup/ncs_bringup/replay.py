@@ -53,8 +53,12 @@ def recover(path: str | Path, out: str | Path | None = None) -> tuple[Path, int]
     return out, n
 
 
-def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "") -> int:
-    """Re-publish every message of a recording in log-time order; returns the count published."""
+def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "", wait_subscribers: float = 3.0) -> int:
+    """Re-publish every message of a recording in log-time order; returns the count published.
+
+    Publishers are created first; publishing starts once each has a subscriber or after
+    ``wait_subscribers`` seconds (DDS discovery), so a listener started beforehand hears everything.
+    """
     import rclpy
     from mcap.reader import make_reader
     from rclpy.node import Node
@@ -73,12 +77,15 @@ def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "") -> int:
             if summary is None:
                 raise NCSValueError("recording", "an MCAP file with a summary (use --recover first)", str(path))
             types = {c.id: (c.topic, summary.schemas[c.schema_id].name) for c in summary.channels.values()}
+            for cid, (topic, typ) in types.items():
+                pubs[cid] = node.create_publisher(_type(typ), ns_prefix + topic, qos(keep_all=True))
+            t_end = time.monotonic() + wait_subscribers
+            while time.monotonic() < t_end and not all(p.get_subscription_count() for p in pubs.values()):
+                time.sleep(0.05)
             t_first = None
             t_wall = time.monotonic()
             for _schema, channel, message in reader.iter_messages(log_time_order=True):
                 topic, typ = types[channel.id]
-                if channel.id not in pubs:
-                    pubs[channel.id] = node.create_publisher(_type(typ), ns_prefix + topic, qos())
                 if rate > 0:
                     t_first = message.log_time if t_first is None else t_first
                     due = t_wall + (message.log_time - t_first) / 1e9 / rate

@@ -17,6 +17,22 @@ from ncs_engine import LoopSpec
 from ncs_engine.cost import METRIC_FIELDS, CostAccumulator
 
 
+def _decoder():
+    """rclpy's C deserialiser (about 50x faster than a pure-Python CDR decoder), if available."""
+    try:
+        from rclpy.serialization import deserialize_message
+    except ImportError:
+        return None
+    from .recorder import _type
+    types: dict = {}
+
+    def decode(name: str, data: bytes):
+        if name not in types:
+            types[name] = _type(name)
+        return deserialize_message(data, types[name])
+    return decode
+
+
 def read_episode(path: str | Path):
     """``(config, messages by topic suffix, counts)`` of a recording; clear errors for bad files."""
     from mcap.exceptions import McapError
@@ -34,10 +50,16 @@ def read_episode(path: str | Path):
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             for m in reader.iter_metadata():
                 meta[m.name] = dict(m.metadata)
+        decode = _decoder()
         with open(path, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _schema, channel, message, decoded in reader.iter_decoded_messages():
-                by_topic.setdefault(channel.topic.rsplit("/", 1)[-1], []).append((message.log_time, decoded))
+            if decode is None:  # no rclpy here: the pure-Python CDR decoder of mcap-ros2-support
+                for _schema, channel, message, decoded in reader.iter_decoded_messages():
+                    by_topic.setdefault(channel.topic.rsplit("/", 1)[-1], []).append((message.log_time, decoded))
+            else:
+                for schema, channel, message in reader.iter_messages():
+                    by_topic.setdefault(channel.topic.rsplit("/", 1)[-1], []).append(
+                        (message.log_time, decode(schema.name, message.data)))
     except FileNotFoundError:
         raise NCSValueError("recording", "an existing MCAP file", str(path)) from None
     except (McapError, EOFError, ValueError, KeyError) as exc:

@@ -19,9 +19,12 @@ CONTROL = ("episode", "ack", "go", "done", "recorded")
 DATA_DEPTH = 64
 
 
-def qos():
+def qos(keep_all: bool = False):
+    """Reliable, volatile; keep the last DATA_DEPTH (lock-step traffic never has more in flight),
+    or keep all (replay, and whoever listens to a replay at full speed)."""
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
-    return QoSProfile(depth=DATA_DEPTH, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+    return QoSProfile(depth=DATA_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
                       durability=DurabilityPolicy.VOLATILE)
 
 
