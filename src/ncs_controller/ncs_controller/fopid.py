@@ -152,15 +152,7 @@ class FOPID:
     # ---- frequencies: a factor (s + z) / (s + p)); used for the fast partial-fraction form.
     def _ou_zpk(self, gamma: float) -> tuple[list, list, float]:
         o = self.oustaloup
-        f = OustaloupFilter(gamma, o.N, o.wb, o.wh)
-        zs, ps = list(f.zeros), list(f.poles)
-        for z in list(zs):
-            for p in ps:
-                if abs(z - p) <= 1e-12 * max(z, p):
-                    zs.remove(z)
-                    ps.remove(p)
-                    break
-        return zs, ps, f.gain
+        return OustaloupFilter(gamma, o.N, o.wb, o.wh).reduced()
 
     def _part_zpk(self, which: str) -> tuple[list, list, float]:
         zs: list = []

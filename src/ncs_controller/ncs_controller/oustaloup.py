@@ -65,19 +65,24 @@ class OustaloupFilter:
         s = 1j * np.asarray(w, float)[:, None]
         return self.gain * np.prod((s + self.zeros) / (s + self.poles), axis=1)
 
-    def state_space(self) -> StateSpace:
-        """Cascade of first-order sections; pole/zero pairs that cancel (integer gamma) are dropped."""
-        if self.gamma == 0.0:
-            return gain(1.0)
+    def reduced(self) -> tuple[list[float], list[float], float]:
+        """Zeros, poles and gain with coincident pole/zero pairs cancelled (exact for gamma = +-1,
+        where Oustaloup's filter collapses to one lag or lead; nothing cancels otherwise)."""
         zs, ps = list(self.zeros), list(self.poles)
-        # cancel coincident pole/zero pairs (exact for gamma = +-1)
         for z in list(zs):
             for p in ps:
                 if abs(z - p) <= 1e-12 * max(z, p):
                     zs.remove(z)
                     ps.remove(p)
                     break
-        sys = gain(self.gain)
+        return zs, ps, self.gain
+
+    def state_space(self) -> StateSpace:
+        """Cascade of first-order sections of :meth:`reduced`."""
+        if self.gamma == 0.0:
+            return gain(1.0)
+        zs, ps, k = self.reduced()
+        sys = gain(k)
         for z, p in zip(zs, ps):
             sys = series(sys, first_order(z, p))
         return sys
