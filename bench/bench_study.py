@@ -26,11 +26,15 @@ def scipy_run(generations: int, repeats: int) -> tuple[float, int]:
 
     from ncs_tuner.problem import TuningProblem
     from ncs_engine import LoopSpec
+    import multiprocessing as mp
     t0 = time.perf_counter()
     p = TuningProblem(LoopSpec.paper("P1"), "fopid", repeats=repeats)
-    r = differential_evolution(_Objective(p), p.bounds, strategy="rand1bin", maxiter=generations,
-                               popsize=4, mutation=0.85, recombination=0.5, polish=False, rng=0, workers=2,
-                               updating="deferred", tol=0.0, atol=0.0)
+    # workers=2 as scipy does it (a pool of two processes), started with "spawn": numba's OpenMP
+    # threads make fork() unsafe
+    with mp.get_context("spawn").Pool(2) as pool:
+        r = differential_evolution(_Objective(p), p.bounds, strategy="rand1bin", maxiter=generations,
+                                   popsize=4, mutation=0.85, recombination=0.5, polish=False, rng=0,
+                                   workers=pool.map, updating="deferred", tol=0.0, atol=0.0)
     return time.perf_counter() - t0, int(r.nfev)
 
 
