@@ -75,7 +75,7 @@ def test_recording_opens_with_both_readers_and_holds_every_topic(episode):
 @needs_netns
 def test_replay_republishes_the_recording(episode):
     r = episode["replayed"]
-    assert r["published"] == 301 + 300 * 5 + 2 + 1
+    assert r["published"] == 301 + 300 * 4 + 301 + 2 + 1  # clock, 4 topics, plant_ticks, done, episode
     assert r["commands_heard"] == 300
 
 
