@@ -13,6 +13,7 @@ def _band(ax, t, Y, color, label):
     ok = np.all(np.isfinite(Y), axis=1)
     Y = Y[ok]
     if Y.shape[0] == 0:
+        ax.plot([], [], color=color, label=f"{label}: every seed diverged")
         return
     med = np.median(Y, axis=0)
     if Y.shape[0] >= 5:
