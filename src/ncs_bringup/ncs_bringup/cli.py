@@ -33,7 +33,8 @@ def cmd_launch(a: argparse.Namespace) -> int:
     out = Path(a.out)
     seeds = np.arange(a.seed0, a.seed0 + a.lanes)
     P = np.repeat(P, a.lanes, axis=0) if P.shape[0] == 1 else P
-    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "recordings")))
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "recordings"),
+                                                        real_time_factor=a.real_time_factor))
     if a.mode == "tune":
         import yaml
         d = yaml.safe_load(Path(pf).read_text())
@@ -115,6 +116,8 @@ def register(sub) -> None:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--reeval-seeds", type=int, default=10)
     p.add_argument("--out", default="out/launch")
+    p.add_argument("--real-time-factor", type=float, default=0.0,
+                   help="0: as fast as the lock-step allows (default); 1: wall-clock pacing for hardware in the loop")
     p.set_defaults(func=cmd_launch)
     p = sub.add_parser("replay", help="re-publish a recording on its own clock and re-score it")
     p.add_argument("recording")

@@ -75,6 +75,20 @@ def episode(out: Path) -> dict:
     return res
 
 
+def wallclock(out: Path) -> dict:
+    """Wall-clock mode: a 2 s episode paced at real time takes about 2 s and scores the same."""
+    loop = LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, 2.0))
+    P = np.array([PID, FOPID])
+    seeds = np.array([5, 6])
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec"), real_time_factor=1.0))
+    with Session(pf, log_dir=out / "logs") as s:
+        s.driver.set_controller(P)
+        r = s.driver.run_episode(seeds, loop.to_dict(), P, name="rt")
+    sc = score(r["path"])
+    return {"wall_s": r["wall_s"], "J_mcap": sc["J"].tolist(), "J_engine": simulate(loop, P, seeds).J.tolist(),
+            "exit_codes": s.launcher.exit_codes}
+
+
 def _replay_heard(path: str) -> dict:
     import threading
 
@@ -205,7 +219,7 @@ def tune_resume(out: Path) -> dict:
 def main() -> int:
     name, out = sys.argv[1], Path(sys.argv[2])
     out.mkdir(parents=True, exist_ok=True)
-    res = {"episode": episode, "fault": fault, "tune": tune_resume}[name](out)
+    res = {"episode": episode, "fault": fault, "tune": tune_resume, "wallclock": wallclock}[name](out)
     print("ITEST " + json.dumps(res, default=str), flush=True)
     return 0
 

@@ -22,7 +22,7 @@ from ncs_plant import PRESETS, TransferFunction, preset
 
 KEYS = {
     "plant": {"plant", "num", "den", "delay", "Ts", "h", "horizon", "disturbance_size", "disturbance_start",
-              "divergence_bound", "use_sim_time"},
+              "divergence_bound", "real_time_factor", "use_sim_time"},
     "controller": {"kp", "ki", "kd", "lambda", "mu", "oustaloup_N", "band", "fractional", "derivative_filter",
                    "method", "Ts", "setpoint", "use_sim_time"},
     "netem": {"delay_sc", "delay_ca", "drop_sc", "drop_ca", "tso_sc", "tso_ca", "arrival", "Ts", "h", "horizon",
@@ -33,14 +33,16 @@ KEYS = {
 }
 
 
-def node_params(loop: LoopSpec, params: np.ndarray, out_dir: str, ns: str = "/ncs") -> dict:
+def node_params(loop: LoopSpec, params: np.ndarray, out_dir: str, ns: str = "/ncs",
+                real_time_factor: float = 0.0) -> dict:
     g, n, c = loop.grid, loop.network, loop.controller
     tf = loop.plant
     is_preset = tf.name in PRESETS
     plant = {"plant": tf.name if is_preset else "custom", "num": tf.num.tolist(), "den": tf.den.tolist(),
              "delay": tf.delay, "Ts": g.Ts, "h": g.h, "horizon": g.T,
              "disturbance_size": float(loop.disturbance.size), "disturbance_start": float(loop.disturbance.start),
-             "divergence_bound": float(loop.cost.divergence_bound), "use_sim_time": True}
+             "divergence_bound": float(loop.cost.divergence_bound), "real_time_factor": float(real_time_factor),
+             "use_sim_time": True}
     P = np.atleast_2d(params)
     ctrl = {"kp": P[:, 0].tolist(), "ki": P[:, 1].tolist(), "kd": P[:, 2].tolist(), "lambda": P[:, 3].tolist(),
             "mu": P[:, 4].tolist(), "oustaloup_N": c.oustaloup.N, "band": [c.oustaloup.wb, c.oustaloup.wh],

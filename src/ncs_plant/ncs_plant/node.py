@@ -1,6 +1,9 @@
 """The plant node: simulates the plant, samples the sensor, applies actuator commands on arrival,
 and publishes ``/clock`` as the simulation's time master.
 
+With ``real_time_factor`` > 0 (1: real time, for hardware in the loop) each instant is held until
+its wall-clock time; instants that are already late are counted as overruns and reported.
+
 Per sampling period ``k`` it publishes ``/clock = k Ts`` and ``sensor`` (y of every lane), waits
 for the relay's ``ca_delivered`` of period k (the commands that land in ticks ``k m .. k m + m - 1``),
 advances m ticks and publishes ``plant_ticks``; after the last period it publishes the final
@@ -34,6 +37,7 @@ class PlantNode(Node):
         d("disturbance_size", 0.0)
         d("disturbance_start", 0.0)
         d("divergence_bound", 1e3)
+        d("real_time_factor", 0.0)  # 0: as fast as the lock-step allows; 1: wall-clock pacing (HIL)
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64MultiArray, String
         q = qos()
@@ -69,10 +73,14 @@ class PlantNode(Node):
         self.jd = int(round(p("disturbance_start").value / self.grid.h)) if size else -1
         self.dsize = size
         self.bound = p("divergence_bound").value
+        self.rtf = float(p("real_time_factor").value)
+        self.overruns = 0
         self.hs.request(ep)
 
     def on_go(self, msg) -> None:
         if self.sim is not None and wire.uncontrol(msg).get("episode") == self.episode:
+            import time
+            self.t_wall0 = time.monotonic()
             self._sample()
 
     def _publish_clock(self, t: float) -> None:
@@ -82,9 +90,22 @@ class PlantNode(Node):
         c.clock.nanosec = int(round((t - int(t)) * 1e9))
         self.clock_pub.publish(c)
 
+    def _pace(self, t: float) -> None:
+        """Wall-clock mode: hold instant k until ``t / real_time_factor`` seconds after go; an
+        instant already late is counted as an overrun (reported with ``done``)."""
+        import time
+        due = self.t_wall0 + t / self.rtf
+        now = time.monotonic()
+        if now < due:
+            time.sleep(due - now)
+        elif now - due > 0.5 * self.grid.Ts / self.rtf:
+            self.overruns += 1
+
     def _sample(self) -> None:
         g, k = self.grid, self.k
         t = k * g.Ts
+        if self.rtf > 0:
+            self._pace(t)
         self._publish_clock(t)
         y = self.sim.sample()
         bad = self.alive & ((np.abs(y) > self.bound) | ~np.isfinite(y)) & (k < g.n_samples)
@@ -94,7 +115,8 @@ class PlantNode(Node):
         if k == g.n_samples:
             self.ticks_pub.publish(wire.encode(k, t, y[:, None], ("lanes", "ticks")))
             self.done_pub.publish(wire.control({"episode": self.episode, "node": "plant",
-                                                "messages": {"plant_ticks": k + 1, "sensor": k, "/clock": k + 1}}))
+                                                "messages": {"plant_ticks": k + 1, "sensor": k, "/clock": k + 1},
+                                                "overruns": self.overruns}))
             self.sim = None
             return
         self.sensor_pub.publish(wire.encode(k, t, y, ("lanes",)))
