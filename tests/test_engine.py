@@ -10,7 +10,7 @@ from ncs_core import TimeGrid
 from ncs_core.errors import NCSValueError
 from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, simulate
 from ncs_engine.reference import simulate_reference
-from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, Uniform
+from ncs_netem import ChannelSpec, Gamma, NetworkSpec, Trace
 
 PID_P1 = [2.598099, 1.329863, 0.049072]        # Table 2, DE/rand/1
 FOPID_P1 = [2.253134, 1.849129, 0.458813, 0.986248, 0.567254]  # Table 3, GA

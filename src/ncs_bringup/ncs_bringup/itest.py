@@ -97,7 +97,6 @@ def _replay_heard(path: str) -> dict:
     from std_msgs.msg import Float64MultiArray
 
     from ncs_core.rosnode import qos
-    from .replay import replay
     rclpy.init()
     node = Node("replay_listener")
     got = []

@@ -199,11 +199,11 @@ class FOPID:
         res: list[float] = []
         poles: list[float] = []
         a2 = 0.0
-        for gain, which in ((self.Ki, "I"), (self.Kd, "D")):
-            if gain == 0.0:
+        for part_gain, which in ((self.Ki, "I"), (self.Kd, "D")):
+            if part_gain == 0.0:
                 continue
             zs, ps, k = self._part_zpk(which)
-            k *= gain
+            k *= part_gain
             n0 = sum(1 for q in ps if q == 0.0)
             double = which == "I" and n0 == 2
             if double:

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from ncs_core import validate as v
 
 METRIC_FIELDS = ("J", "ITAE", "ISCO", "IAE", "ISE", "ITSE", "ISTES", "t_diverged")
@@ -57,15 +59,12 @@ class CostAccumulator:
     """
 
     def __init__(self, n_lanes: int, h: float, Ts: float, r: float, cost: CostSpec, full: bool = True):
-        import numpy as np
-        self.np = np
         self.h, self.Ts, self.r, self.cost, self.full = h, Ts, r, cost, full
         self.s = np.zeros((6, n_lanes))  # itae, iae, ise, itse, istes, isco
         self.e0 = None
 
-    def add_ticks(self, first_tick: int, y: "np.ndarray") -> None:
+    def add_ticks(self, first_tick: int, y: np.ndarray) -> None:
         """``y`` has shape (n_lanes, n): outputs at ticks ``first_tick .. first_tick + n - 1``."""
-        np = self.np
         e = self.r - y
         if self.e0 is None and first_tick == 0:
             self.e0 = e[:, 0].copy()
@@ -80,19 +79,18 @@ class CostAccumulator:
                 self.s[3] += t[j] * e2
                 self.s[4] += t[j] * t[j] * e2
 
-    def add_command(self, u: "np.ndarray") -> None:
+    def add_command(self, u: np.ndarray) -> None:
         """The commanded control of one sampling instant (ISCO on the commanded signal)."""
         if self.cost.isco_signal == "commanded":
             self.s[5] += u * u
 
-    def add_applied(self, ua: "np.ndarray") -> None:
+    def add_applied(self, ua: np.ndarray) -> None:
         """The actuator value held during one tick (ISCO on the applied signal)."""
         if self.cost.isco_signal == "applied":
             self.s[5] += ua * ua
 
-    def finish(self, y_end: "np.ndarray", n_ticks: int) -> dict:
+    def finish(self, y_end: np.ndarray, n_ticks: int) -> dict:
         """Close the integrals with the output at the horizon; returns arrays per metric."""
-        np = self.np
         h, TN = self.h, n_ticks * self.h
         eN = self.r - y_end
         e0 = self.e0 if self.e0 is not None else np.zeros_like(eN)

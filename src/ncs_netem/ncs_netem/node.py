@@ -9,7 +9,6 @@ episode's seeds. On ``sensor`` k it releases the measurements that arrived by ti
 """
 from __future__ import annotations
 
-import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 

@@ -19,7 +19,6 @@ import numpy as np
 from ncs_engine import Disturbance, LoopSpec, simulate
 from ncs_netem import ChannelSpec, NetworkSpec
 from ncs_netem import delay as dl
-from ncs_plant import TransferFunction
 
 from .study import LUMPED_DELAY, load_tables
 

@@ -15,7 +15,6 @@ import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from ncs_core.rosnode import spin_main
 
 from .problem import REEVAL, SEARCH, TuningProblem
 

@@ -19,7 +19,7 @@ import yaml
 
 from ncs_engine import LoopSpec, simulate
 from ncs_netem import NetworkSpec
-from ncs_plant import TransferFunction, preset
+from ncs_plant import TransferFunction
 
 from .problem import TuningProblem
 from .tune import TuneReport, progress_printer, tune
