@@ -41,7 +41,10 @@ class Driver:
     def _on_ack(self, msg) -> None:
         d = wire.uncontrol(msg)
         if d.get("episode") == self.n:
-            self.acks.add(d["node"])
+            if d.get("started"):
+                self.started = True
+            else:
+                self.acks.add(d["node"])
 
     def _on_recorded(self, msg) -> None:
         d = wire.uncontrol(msg)
@@ -56,6 +59,18 @@ class Driver:
             if time.monotonic() - t0 > timeout:
                 raise EpisodeError(f"timed out after {timeout:.0f} s waiting for {what}")
             rclpy.spin_once(self.node, timeout_sec=0.05)
+
+    def _repeat(self, send: Callable[[], None], cond: Callable[[], bool], timeout: float, what: str,
+                every: float = 2.0) -> None:
+        t_end = time.monotonic() + timeout
+        while True:
+            send()
+            try:
+                self.spin_until(cond, min(every, max(0.1, t_end - time.monotonic())), what)
+                return
+            except EpisodeError:
+                if time.monotonic() >= t_end:
+                    raise EpisodeError(f"timed out after {timeout:.0f} s waiting for {what}") from None
 
     def wait_ready(self, timeout: float = 30.0) -> None:
         """Every node discovered, the episode topic matched to all of them, the parameter service up."""
@@ -79,14 +94,18 @@ class Driver:
     def run_episode(self, seeds, loop_dict: dict, params: np.ndarray | None = None, name: str | None = None,
                     timeout: float = 600.0) -> dict:
         self.n += 1
-        self.acks, self.recorded = set(), None
+        self.acks, self.recorded, self.started = set(), None, False
         ep = {"episode": self.n, "seeds": [int(s) for s in seeds], "loop": loop_dict,
               "params": None if params is None else np.atleast_2d(params).tolist()}
         if name:
             ep["name"] = name
-        self.ep_pub.publish(wire.control(ep))
-        self.spin_until(lambda: set(NODES) <= self.acks, 60.0, "every node's acknowledgement")
-        self.go_pub.publish(wire.control({"episode": self.n}))
+        # A sample sent right after discovery can be lost (the writer matched the reader before the
+        # reader matched the writer), so the announcement and the go are repeated until answered;
+        # nodes treat a repeat of the same episode as the same episode.
+        self._repeat(lambda: self.ep_pub.publish(wire.control(ep)), lambda: set(NODES) <= self.acks, 60.0,
+                     "every node's acknowledgement")
+        self._repeat(lambda: self.go_pub.publish(wire.control({"episode": self.n})), lambda: self.started, 60.0,
+                     "the plant to start")
         t0 = time.monotonic()
         self.spin_until(lambda: self.recorded is not None, timeout, "the episode's recording")
         return {**self.recorded, "wall_s": time.monotonic() - t0}

@@ -61,6 +61,8 @@ class RecorderNode(Node):
     def on_episode(self, msg) -> None:
         from mcap.writer import Writer
         ep = episode_of(msg)
+        if self.hs.repeated(ep):
+            return
         self._close(final=False)
         out = Path(self.get_parameter("out_dir").value)
         out.mkdir(parents=True, exist_ok=True)

@@ -75,6 +75,8 @@ class ControllerNode(Node):
 
     def on_episode(self, msg) -> None:
         ep = episode_of(msg)
+        if self.hs.repeated(ep):
+            return
         L = len(ep["seeds"])
         p = self.get_parameter
         wb, wh = p("band").value

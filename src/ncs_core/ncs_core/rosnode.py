@@ -39,11 +39,21 @@ class Handshake:
         from rclpy.clock import Clock, ClockType
         self.node, self.needs, self.ack_pub = node, needs, ack_pub
         self.pending: dict | None = None
+        self.current = None
         self.timer = node.create_timer(0.01, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def request(self, episode: dict) -> None:
         self.pending = episode
+        self.current = episode["episode"]
         self._poll()
+
+    def repeated(self, episode: dict) -> bool:
+        """A repeat of the episode already set up: acknowledge it again, change nothing."""
+        if episode["episode"] != self.current:
+            return False
+        self.pending = episode
+        self._poll()
+        return True
 
     def _poll(self) -> None:
         if self.pending is None:

@@ -52,6 +52,8 @@ class NetemNode(Node):
 
     def on_episode(self, msg) -> None:
         ep = episode_of(msg)
+        if self.hs.repeated(ep):
+            return
         p = self.get_parameter
         g = TimeGrid(p("Ts").value, p("h").value, p("horizon").value)
         self.g = g

@@ -45,7 +45,7 @@ class PlantNode(Node):
         self.sensor_pub = self.create_publisher(Float64MultiArray, "sensor", q)
         self.ticks_pub = self.create_publisher(Float64MultiArray, "plant_ticks", q)
         self.done_pub = self.create_publisher(String, "done", q)
-        ack = self.create_publisher(String, "ack", q)
+        ack = self.ack_pub = self.create_publisher(String, "ack", q)
         self.create_subscription(String, "episode", self.on_episode, q)
         self.create_subscription(String, "go", self.on_go, q)
         self.create_subscription(Float64MultiArray, "ca_delivered", self.on_commands, q)
@@ -61,6 +61,8 @@ class PlantNode(Node):
 
     def on_episode(self, msg) -> None:
         ep = episode_of(msg)
+        if self.hs.repeated(ep):
+            return
         p = self.get_parameter
         self.grid = TimeGrid(p("Ts").value, p("h").value, p("horizon").value)
         self.L = len(ep["seeds"])
@@ -73,12 +75,19 @@ class PlantNode(Node):
         self.jd = int(round(p("disturbance_start").value / self.grid.h)) if size else -1
         self.dsize = size
         self.bound = p("divergence_bound").value
+        self.started = False
         self.rtf = float(p("real_time_factor").value)
         self.overruns = 0
         self.hs.request(ep)
 
     def on_go(self, msg) -> None:
         if self.sim is not None and wire.uncontrol(msg).get("episode") == self.episode:
+            # say so, every time: the driver repeats go until it hears this (DDS may drop a sample
+            # sent just after discovery); a repeated go does not restart the episode
+            self.ack_pub.publish(wire.control({"node": "plant", "episode": self.episode, "started": True}))
+            if self.started:
+                return
+            self.started = True
             import time
             self.t_wall0 = time.monotonic()
             self._sample()
