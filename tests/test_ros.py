@@ -89,7 +89,7 @@ def test_killed_controller_is_reported_rest_stopped_recording_recovered(tmp_path
     r = run_scenario("fault", tmp_path)
     assert r["error"] == {"node": "controller", "code": -9}
     assert r["alive_after"] == []
-    assert all(r["exit_codes"][n] == 0 for n in ("plant", "netem", "recorder"))
+    assert all(r["exit_codes"][n] == 0 for n in ("plant", "netem", "recorder")), (r["exit_codes"], r["logs"])
     assert r["part_exists"] and r["recovered_messages"] > 100
     assert r["recovered_summary_messages"] == r["recovered_messages"]
 

@@ -153,6 +153,7 @@ def fault(out: Path) -> dict:
     except NodeFailed as exc:
         res["error"] = {"node": exc.name, "code": exc.code}
     res["exit_codes"] = s.launcher.exit_codes
+    res["logs"] = {p.name: p.tail(6) for p in s.launcher.procs if p.popen.returncode not in (0, -9)}
     res["alive_after"] = [p.name for p in s.launcher.procs if p.popen.poll() is None]
     part = out / "rec" / "killed.mcap.part"
     res["part_exists"] = part.exists()

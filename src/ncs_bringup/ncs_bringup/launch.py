@@ -91,7 +91,7 @@ class Launcher:
                 self.exit_codes[p.name] = code
                 raise NodeFailed(p.name, code, p.tail())
 
-    def shutdown(self, timeout: float = 10.0) -> dict:
+    def shutdown(self, timeout: float = 20.0) -> dict:
         """SIGTERM every node, wait, SIGKILL stragglers; returns ``{name: exit code}``."""
         for p in self.procs:
             if p.popen.poll() is None:

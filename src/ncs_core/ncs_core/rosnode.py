@@ -105,9 +105,12 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
               flush=True)
         code = 1
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        except (Exception, KeyboardInterrupt) as exc:  # a stop that interrupted rclpy mid-call
+            print(f"shutdown: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
     return code
 
 
