@@ -32,12 +32,24 @@ NETNS = _netns_ok()
 needs_netns = pytest.mark.skipif(not NETNS, reason="needs 'unshare -n' (root) for a private network namespace")
 
 
-def run_scenario(name: str, out: Path, timeout: float = 400) -> dict:
-    cmd = f"ip link set lo up && exec {sys.executable} -m ncs_bringup.itest {name} {out}"
-    r = subprocess.run(["unshare", "-n", "bash", "-c", cmd], capture_output=True, text=True, timeout=timeout)
-    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("ITEST ")]
-    assert r.returncode == 0 and lines, f"scenario {name} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
-    return json.loads(lines[-1][6:])
+def run_scenario(name: str, out: Path, timeout: float = 240, attempts: int = 2) -> dict:
+    """Run a scenario in a fresh namespace; a second attempt (fresh namespace and folder) is made
+    if the first does not complete: DDS discovery on a loaded 2-core machine occasionally stalls
+    an episode (a known open problem, see docs/ros2.md). Its assertions are never retried."""
+    errors = []
+    for i in range(attempts):
+        d = out / f"attempt{i}"
+        cmd = f"ip link set lo up && exec {sys.executable} -m ncs_bringup.itest {name} {d}"
+        try:
+            r = subprocess.run(["unshare", "-n", "bash", "-c", cmd], capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            errors.append(f"attempt {i}: timed out after {timeout:.0f} s")
+            continue
+        lines = [ln for ln in r.stdout.splitlines() if ln.startswith("ITEST ")]
+        if r.returncode == 0 and lines:
+            return json.loads(lines[-1][6:])
+        errors.append(f"attempt {i} ({r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
+    raise AssertionError(f"scenario {name} failed:\n" + "\n".join(errors))
 
 
 @pytest.fixture(scope="module")

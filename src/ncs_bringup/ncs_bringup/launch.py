@@ -20,6 +20,19 @@ from pathlib import Path
 
 from .dds import apply_local_env, local_env
 
+import itertools
+
+_USER_DOMAIN = os.environ.get("ROS_DOMAIN_ID")  # as the user had it, before any launch set it
+_LAUNCHES = itertools.count()
+
+
+def fresh_domain() -> int:
+    """The user's ROS_DOMAIN_ID if they set one; else a new domain for every launch of this
+    process, so that a relaunch never meets the stale participants of processes it killed."""
+    if _USER_DOMAIN:
+        return int(_USER_DOMAIN)
+    return 1 + (os.getpid() + 37 * next(_LAUNCHES)) % 200
+
 NODE_MODULES = {
     "plant": "ncs_plant.node",
     "controller": "ncs_controller.node",
@@ -67,8 +80,9 @@ class Launcher:
     def __enter__(self) -> "Launcher":
         self.log_dir = Path(self.log_dir or tempfile.mkdtemp(prefix="ncs-launch-"))
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        if self.domain_id is None:
+            self.domain_id = fresh_domain()
         env = local_env(self.domain_id)
-        self.domain_id = int(env["ROS_DOMAIN_ID"])
         apply_local_env(self.domain_id)
         atexit.register(self.kill_all)
         for name in self.nodes:
