@@ -6,7 +6,7 @@ import pytest
 from scipy import signal
 
 from ncs_core.errors import NCSValueError
-from ncs_plant import PRESETS, DiscretePlant, PlantSimulator, TransferFunction, preset
+from ncs_plant import PRESETS, DiscretePlant, PlantSimulator, TransferFunction, max_block, preset
 
 
 def step_response(tf: TransferFunction, h: float, n: int) -> np.ndarray:
@@ -147,3 +147,49 @@ def test_block_stepping_equals_tick_stepping(name, m):
     assert a.tick == b.tick == 40 * m
     with pytest.raises(ValueError, match="expected applied values of shape"):
         b.run_block(np.zeros((3, m + 1)))
+
+
+@pytest.mark.parametrize("name, m, want", [("P1", 10, 21), ("P2", 10, 94), ("delay_dominated", 10, 101),
+                                           ("lag_dominated", 10, 1), ("P1", 37, 6)],
+                         ids=["P1", "P2", "delay-dominated", "lag-dominated-no-dead-time", "P1-m37"])
+def test_max_block_is_the_dead_time_lookahead(name, m, want):
+    """``max_block``: (B - 1) m <= d, d the dead time in ticks of 1 ms (P1 0.2 s: 200 ticks;
+    P2 0.939 s: 939; delay-dominated 1 s: 1000; lag-dominated: none)."""
+    assert max_block(DiscretePlant.from_tf(preset(name), 0.001), m) == want
+
+
+@pytest.mark.parametrize("name", ["P1", "P2", "short-delay", "fractional-delay"])
+def test_landing_ahead_gives_the_same_outputs_as_run_block(name):
+    """What the plant node does with several periods per message: the outputs of the next
+    ``max_block`` periods are produced before their inputs land (``advance_block``), the inputs
+    land afterwards a block at a time (``land``); outputs and state equal ``run_block``'s
+    (bit for bit: the same arithmetic), and a step that would read an input not yet landed, or
+    a landing too far ahead, is refused."""
+    tf = {"short-delay": TransferFunction([1.0], [0.5, -1.0], 0.013),
+          "fractional-delay": PERIOD_PLANTS["fractional-delay"]}.get(name) or preset(name)
+    p = DiscretePlant.from_tf(tf, 0.001)
+    m = 10
+    B = max_block(p, m)
+    n_periods = 3 * B + 2
+    rng = np.random.default_rng(5)
+    U = np.repeat(rng.normal(size=(2, n_periods)), m, axis=1)
+    a, b = PlantSimulator(p, 2, block=m), PlantSimulator(p, 2, block=m)
+    y_ref = np.concatenate([a.run_block(U[:, k * m:(k + 1) * m]) for k in range(n_periods)], axis=1)
+    Y = [b.advance_block() for _ in range(B - 1)]       # before anything landed
+    k = 0
+    while k < n_periods:
+        n = min(B, n_periods - k)
+        b.land(k * m, U[:, k * m:(k + n) * m])
+        k += n
+        Y += [b.advance_block() for _ in range(min(B, n_periods - len(Y)))]
+    assert np.array_equal(np.concatenate(Y, axis=1), y_ref)
+    assert np.array_equal(b.x, a.x)
+    c = PlantSimulator(p, 2, block=m)
+    for _ in range(B - 1):
+        c.advance_block()
+    with pytest.raises(ValueError, match="need the actuator values landed up to tick"):
+        c.advance_block()
+    with pytest.raises(ValueError, match="expected the values from tick 0 on, got tick 10"):
+        c.land(m, U[:, :m])
+    with pytest.raises(ValueError, match="reach too far ahead"):
+        c.land(0, np.zeros((2, p.d + 3 * m + 2)))

@@ -69,6 +69,23 @@ def test_mcap_scored_J_equals_engine_and_counts_match(episode):
 
 
 @needs_netns
+@pytest.mark.parametrize("block, n_blocks", [("7", 43), ("auto", 15)], ids=["block7-last-short", "block-auto-21"])
+def test_blocks_of_periods_give_the_same_J_counts_and_fewer_messages(episode, block, n_blocks):
+    """Several sampling periods per message (P1: dead time 200 ticks, so up to 21 periods of 10
+    ticks): the same J as the engine (relative 1e-9) and the same packet counts; each data topic
+    holds one message per block (300 samples: 43 blocks of 7, the last of 6; 15 of 21)."""
+    r = episode["blocks"][block]
+    a, b = np.array(r["J"]), np.array(episode["J_engine"])
+    assert np.all(np.abs(a - b) <= 1e-9 * np.abs(b))
+    assert r["counts_equal"]
+    t = r["topics"]
+    assert [t["sensor"], t["command"], t["sc_delivered"], t["ca_delivered"]] == [n_blocks] * 4
+    assert t["clock"] == n_blocks + 1
+    assert t["plant_ticks"] == n_blocks + 2  # + the periods before the first commands landed, + the final sample
+    assert "block" in episode["block_refused"] and "[1, 21]" in episode["block_refused"]
+
+
+@needs_netns
 def test_parameter_service_changes_output_and_refuses_out_of_range(episode):
     assert not np.allclose(episode["J_mcap"], episode["J2_mcap"])  # Kp x 1.5 changed every lane
     assert "lambda" in episode["refused"] and "expected values in [0, 2]" in episode["refused"]
@@ -202,6 +219,41 @@ def test_params_file_errors(tmp_path):
     f.write_text("/ncs/plant: [unclosed\n")
     with pytest.raises(NCSConfigError, match="valid YAML"):
         loop_from_params(f)
+
+
+@pytest.mark.parametrize("plant, block, match", [
+    ("P1", 22, r"in \[1, 21\]"), ("P1", 0, r"in \[1, 21\]"), ("P1", 2.5, "whole number"), ("P1", True, "whole number"),
+    ("lag_dominated", 2, r"in \[1, 1\]"),
+], ids=["P1-beyond-dead-time", "zero", "fraction", "bool", "no-dead-time"])
+def test_block_beyond_the_plants_lookahead_is_refused(plant, block, match):
+    from ncs_bringup.driver import episode_block
+    from ncs_engine import LoopSpec
+    with pytest.raises(NCSValueError, match=match):
+        episode_block(LoopSpec.paper(plant).to_dict(), block)
+
+
+@pytest.mark.parametrize("plant, want", [("P1", 21), ("P2", 94), ("lag_dominated", 1)], ids=["P1", "P2", "lag"])
+def test_auto_block_is_the_plants_lookahead(plant, want):
+    from ncs_bringup.driver import episode_block
+    from ncs_engine import LoopSpec
+    assert episode_block(LoopSpec.paper(plant).to_dict(), "auto") == (want, 4000, 10)
+
+
+@pytest.mark.parametrize("argv, block", [([], 0), (["--block", "5"], 5), (["--block", "auto"], 0)],
+                         ids=["default-auto", "five", "auto"])
+def test_launch_tune_writes_tuner_parameters_the_params_file_accepts(tmp_path, argv, block):
+    """What ``ncs launch tune`` gives the tuner node is what the parameter file's check accepts."""
+    import argparse
+    from ncs_bringup.cli import register, tuner_params
+    from ncs_bringup.params import KEYS
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers(dest="cmd"))
+    a = ap.parse_args(["launch", "tune", *argv])
+    d = tuner_params(a, tmp_path / "p.yaml", tmp_path)
+    assert set(d) <= KEYS["tuner"] and d["block"] == block
+    a.block = "many"
+    with pytest.raises(SystemExit, match="expected 'auto' or a whole number"):
+        tuner_params(a, tmp_path / "p.yaml", tmp_path)
 
 
 def test_repo_params_file_is_the_paper_loop():

@@ -55,6 +55,25 @@ def cmd_nodes(a: argparse.Namespace, scope) -> int:
     return 0 if all(c == 0 for c in L.exit_codes.values()) else 1
 
 
+def _block(text: str) -> int | str:
+    """``--block``: 'auto' or a whole number (the driver checks it against the plant)."""
+    if text == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise SystemExit(f"ncs launch: --block: expected 'auto' or a whole number of sampling periods, "
+                         f"got {text!r}") from None
+
+
+def tuner_params(a: argparse.Namespace, pf, out) -> dict:
+    """The tuner node's parameters for ``ncs launch tune`` (its ``block``: 0 = auto)."""
+    block = _block(a.block or "auto")
+    return {"params_file": str(pf), "controller": a.controller, "algorithm": a.algorithm,
+            "generations": a.generations, "population": a.population, "repeats": a.repeats, "seed": a.seed0,
+            "reeval_seeds": a.reeval_seeds, "out_dir": str(out), "block": 0 if block == "auto" else block}
+
+
 def cmd_launch(a: argparse.Namespace) -> int:
     from ncs_engine import mean_ci, simulate
     from .launch import TESTBED, NodeFailed, Launcher, Session
@@ -72,10 +91,7 @@ def cmd_launch(a: argparse.Namespace) -> int:
     if a.mode == "tune":
         import yaml
         d = yaml.safe_load(Path(pf).read_text())
-        d["/ncs/tuner"] = {"ros__parameters": {"params_file": str(pf), "controller": a.controller,
-                                               "algorithm": a.algorithm, "generations": a.generations,
-                                               "population": a.population, "repeats": a.repeats, "seed": a.seed0,
-                                               "reeval_seeds": a.reeval_seeds, "out_dir": str(out)}}
+        d["/ncs/tuner"] = {"ros__parameters": tuner_params(a, pf, out)}
         write_params(pf, d)
         try:
             with Launcher(pf, nodes=tuple(n for n in TESTBED if n not in a.remote) + ("tuner",),
@@ -97,7 +113,7 @@ def cmd_launch(a: argparse.Namespace) -> int:
         with Session(pf, log_dir=out / "logs", nodes=tuple(n for n in TESTBED if n not in a.remote),
                      scope=scope) as s:
             s.driver.set_controller(P)
-            rec = s.driver.run_episode(seeds, loop.to_dict(), P, name="episode")
+            rec = s.driver.run_episode(seeds, loop.to_dict(), P, name="episode", block=_block(a.block or "1"))
     except NodeFailed as exc:
         print(f"ncs launch episode: {exc}", file=sys.stderr)
         return 1
@@ -152,6 +168,8 @@ def register(sub) -> None:
     p.add_argument("--population", type=int, default=6)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--reeval-seeds", type=int, default=10)
+    p.add_argument("--block", help="sampling periods per message: a number, or 'auto' for as many as the "
+                                   "plant's dead time allows (default: 1 for an episode, auto for tune)")
     p.add_argument("--out", default="out/launch")
     p.add_argument("--real-time-factor", type=float, default=0.0,
                    help="0: as fast as the lock-step allows (default); 1: wall-clock pacing for hardware in the loop")

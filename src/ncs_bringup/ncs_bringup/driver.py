@@ -22,6 +22,25 @@ class EpisodeError(RuntimeError):
     pass
 
 
+def episode_block(loop_dict: dict, block: int | str = 1) -> tuple[int, int, int]:
+    """``(B, K, m)``: the periods per message for ``block`` (a whole number, or ``"auto"`` for
+    the most the loop's plant allows, :func:`ncs_plant.max_block`), the episode's samples and
+    the plant ticks per period. A block the plant's dead time does not allow is refused here,
+    before any node hears of it."""
+    from ncs_core.errors import NCSValueError
+    from ncs_engine import LoopSpec
+    from ncs_plant import DiscretePlant, max_block
+    loop = LoopSpec.from_dict(loop_dict)
+    g = loop.grid
+    most = max_block(DiscretePlant.from_tf(loop.plant, g.h), g.m)
+    if block == "auto":
+        return most, g.n_samples, g.m
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or not 1 <= block <= most:
+        raise NCSValueError("block", f"'auto' or a whole number of sampling periods in [1, {most}] "
+                                     f"(the plant's dead time allows {most})", block)
+    return int(block), g.n_samples, g.m
+
+
 class Driver:
     def __init__(self, node, ns: str = "/ncs", watchdog: Callable[[], None] | None = None):
         from std_msgs.msg import String
@@ -93,11 +112,17 @@ class Driver:
             raise EpisodeError("controller refused the parameters: " + "; ".join(bad))
 
     def run_episode(self, seeds, loop_dict: dict, params: np.ndarray | None = None, name: str | None = None,
-                    timeout: float = 600.0) -> dict:
+                    timeout: float = 600.0, block: int | str = 1) -> dict:
+        """Run one episode of every lane (one per seed) and return the recorder's answer.
+
+        ``block``: sampling periods per message (1: one message per sample; ``"auto"``: as many
+        as the plant's dead time allows, :func:`episode_block`)."""
+        B, K, m = episode_block(loop_dict, block)
         self.n += 1
         self.acks, self.recorded, self.started = set(), None, False
         ep = {"episode": self.n, "seeds": [int(s) for s in seeds], "loop": loop_dict,
-              "params": None if params is None else np.atleast_2d(params).tolist()}
+              "params": None if params is None else np.atleast_2d(params).tolist(),
+              "block": B, "n_samples": K, "ticks_per_period": m}
         if name:
             ep["name"] = name
         # A sample sent right after discovery can be lost (the writer matched the reader before the

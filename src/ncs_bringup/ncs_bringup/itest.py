@@ -51,6 +51,15 @@ def episode(out: Path) -> dict:
         P2[:, 0] *= 1.5
         d.set_controller(P2)
         r2 = d.run_episode(seeds, loop.to_dict(), P2, name="second")
+        # blocks of periods per message: 7 (the last block short), and as many as the plant allows
+        d.set_controller(P)
+        blocks = {7: d.run_episode(seeds, loop.to_dict(), P, name="block7", block=7),
+                  "auto": d.run_episode(seeds, loop.to_dict(), P, name="block_auto", block="auto")}
+        try:
+            d.run_episode(seeds, loop.to_dict(), P, name="too_big", block=22)
+            res["block_refused"] = None
+        except Exception as exc:
+            res["block_refused"] = str(exc)
     res["exit_codes"] = s.launcher.exit_codes
     # replay: the recording re-published on its own clock, heard by a fresh subscriber
     res["replayed"] = _replay_heard(r1["path"])
@@ -60,6 +69,11 @@ def episode(out: Path) -> dict:
     res["counts_equal"] = bool(np.array_equal(sc1["counts"], b.counts))
     res["J2_mcap"], res["J2_engine"] = sc2["J"].tolist(), simulate(loop, P2, seeds).J.tolist()
     res["topics"] = sc1["topics"]
+    res["blocks"] = {}
+    for B, r in blocks.items():
+        sb = score(r["path"])
+        res["blocks"][str(B)] = {"J": sb["J"].tolist(), "counts_equal": bool(np.array_equal(sb["counts"], b.counts)),
+                                 "topics": sb["topics"]}
     res["path"] = r1["path"]
     # the recording opens with both independent readers
     from mcap.reader import make_reader

@@ -29,7 +29,7 @@ KEYS = {
               "use_sim_time"},
     "recorder": {"out_dir", "use_sim_time"},
     "tuner": {"params_file", "controller", "algorithm", "generations", "population", "repeats", "seed",
-              "reeval_seeds", "out_dir", "bounds", "use_sim_time"},
+              "reeval_seeds", "out_dir", "bounds", "block", "use_sim_time"},
 }
 
 

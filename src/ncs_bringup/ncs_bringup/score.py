@@ -82,19 +82,28 @@ def score(path: str | Path) -> dict:
     acc = CostAccumulator(L, g.h, g.Ts, loop.setpoint, loop.cost)
     if loop.cost.isco_signal != "commanded":
         raise NCSValueError("isco_signal", "'commanded' for scoring from a recording", loop.cost.isco_signal)
+    # each message holds a block of instants (sensor, command: instants x lanes) or of ticks
+    # (plant_ticks: lanes x ticks, from its first period's start; the last one, at instant K,
+    # is the final sample); blocks are put in order by their first index
     ticks = sorted(msgs["plant_ticks"], key=lambda x: x[0])
     cmds = sorted(msgs["command"], key=lambda x: x[0])
     sens = sorted(msgs["sensor"], key=lambda x: x[0])
-    if len(ticks) != K + 1 or len(cmds) != K or len(sens) != K:
-        raise NCSValueError("recording", f"a whole episode ({K} sensor, {K} command, {K + 1} plant_ticks messages)",
-                            f"{len(sens)}, {len(cmds)}, {len(ticks)} in {path}")
-    y = np.stack([p for _, _, p in sens], axis=1)               # (L, K) samples
+    y = np.concatenate([p for _, _, p in sens], axis=0).T if sens else np.zeros((L, 0))   # (L, K)
+    u = np.concatenate([p for _, _, p in cmds], axis=0).T if cmds else np.zeros((L, 0))   # (L, K)
+    final = [p for k, _, p in ticks if k == K]
+    yt = [p for k, _, p in ticks if k < K]
+    yt = np.concatenate(yt, axis=1) if yt else np.zeros((L, 0))                           # (L, K m)
+    if y.shape != (L, K) or u.shape != (L, K) or yt.shape != (L, K * g.m) or len(final) != 1:
+        raise NCSValueError("recording", f"a whole episode of {L} lanes ({K} samples and commands, "
+                            f"{K * g.m} plant ticks and the final sample)",
+                            f"{y.shape[1]} samples, {u.shape[1]} commands, {yt.shape[1]} ticks, "
+                            f"{len(final)} final samples in {path}")
     bound = loop.cost.divergence_bound
     bad = (np.abs(y) > bound) | ~np.isfinite(y)
     t_div = np.where(bad.any(axis=1), bad.argmax(axis=1) * g.Ts, -1.0)
-    acc.add_block(0, np.concatenate([yt for _, _, yt in ticks[:K]], axis=1))   # (L, K m) every tick
-    acc.add_commands(np.stack([u for _, _, u in cmds], axis=1))               # (L, K)
-    res = acc.finish(ticks[K][2][:, 0], g.n_ticks)
+    acc.add_block(0, yt)
+    acc.add_commands(u)
+    res = acc.finish(final[0][:, 0], g.n_ticks)
     metrics = np.full((L, 8), np.nan)
     for c, name in enumerate(METRIC_FIELDS[:7]):
         metrics[:, c] = res[name]

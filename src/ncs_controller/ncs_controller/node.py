@@ -3,9 +3,10 @@
 Gains and orders are ROS parameters (``kp``, ``ki``, ``kd``, ``lambda``, ``mu``): arrays with one
 value per lane, or a single value for every lane; declared with their ranges and descriptions and
 validated on every set (a value out of range is refused with the reason, the running value
-unchanged). New values take effect at the next episode. At each instant k it takes the relay's
-``sc_delivered`` (the measurements accepted by the TSO buffer up to tick k m), computes u[k] from
-the newest held measurement (0 before the first) and publishes ``command``.
+unchanged). New values take effect at the next episode. Per block of instants k .. k + B - 1 (the episode's
+``block``, default 1) it takes the relay's ``sc_delivered`` (the measurements accepted by the TSO
+buffer, each with its arrival tick), and at each instant j of the block computes u[j] from the
+newest measurement held at tick j m (0 before the first); the block's u go out as one ``command``.
 """
 from __future__ import annotations
 
@@ -91,20 +92,36 @@ class ControllerNode(Node):
         self.stamp = np.full(L, -1)
         self.r = p("setpoint").value
         self.Ts = Ts
+        self.B = int(ep.get("block", 1))
+        self.K = int(ep.get("n_samples", 0))
+        self.m = int(ep.get("ticks_per_period", 0))
+        if self.B > 1 and not (self.K and self.m):
+            raise ValueError("episode: a block of more than one period needs n_samples and ticks_per_period, "
+                             f"got {ep.get('n_samples')!r} and {ep.get('ticks_per_period')!r}")
         self.hs.request(ep)
 
     @traced
     def on_measurements(self, msg) -> None:
         if self.bank is None:
             return
-        k, t, rows = wire.decode(msg)
-        lane = rows[0].astype(int)
-        if lane.size:  # rows are in arrival order, already TSO-filtered: the last per lane is held
-            _, first_rev = np.unique(lane[::-1], return_index=True)
-            last = lane.size - 1 - first_rev
-            self.held[lane[last]] = rows[3][last]
-        u = self.bank.step(self.r - self.held)
-        self.cmd_pub.publish(wire.encode(k, k * self.Ts, u, ("lanes",)))
+        k0, t, rows = wire.decode(msg)
+        n = 1 if self.B == 1 else min(self.B, self.K - k0)
+        lane, tick, value = rows[0].astype(int), rows[2], rows[3]
+        # rows are in arrival order, already TSO-filtered: at instant j the last of those arrived
+        # by tick j m is held, per lane (one period per message: the relay released just those)
+        ends = [lane.size] if n == 1 else np.searchsorted(tick, (k0 + np.arange(n)) * self.m, side="right")
+        u = np.empty((n, self.held.size))
+        i0 = 0
+        for j in range(n):
+            i1 = int(ends[j])
+            if i1 > i0:
+                ln = lane[i0:i1]
+                _, first_rev = np.unique(ln[::-1], return_index=True)
+                last = ln.size - 1 - first_rev
+                self.held[ln[last]] = value[i0:i1][last]
+                i0 = i1
+            u[j] = self.bank.step(self.r - self.held)
+        self.cmd_pub.publish(wire.encode(k0, k0 * self.Ts, u, ("instants", "lanes")))
 
 
 def main(args=None) -> int:

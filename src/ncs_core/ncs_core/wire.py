@@ -1,18 +1,22 @@
 """How the loop's data travel as ROS 2 messages (std_msgs/Float64MultiArray, std_msgs/String).
 
 Every data message is a ``std_msgs/msg/Float64MultiArray`` whose first dimension is a 2-element
-header ``[index, t]`` (the sampling instant ``k`` and its simulated time in seconds), followed by
-the payload as further dimensions:
+header ``[index, t]`` (the first sampling instant ``k`` it covers and its simulated time in
+seconds), followed by the payload as further dimensions. A message covers a block of ``B``
+sampling periods (the episode's ``block``; 1 by default, the last block of an episode may be
+shorter):
 
-================  =========================================  ============================
-topic             payload dims                                meaning
-================  =========================================  ============================
-``sensor``        ``lanes (L)``                               y of every lane at instant k
-``command``       ``lanes (L)``                               u of every lane at instant k
-``sc_delivered``  ``field (4: lane, stamp, tick, value)`` x n  accepted measurement packets
-``ca_delivered``  ``field (4)`` x n                           accepted command packets
-``plant_ticks``   ``lanes (L)`` x ``ticks (m)``               y at every plant tick of period k
-================  =========================================  ============================
+================  ============================================  ===================================
+topic             payload dims                                   meaning
+================  ============================================  ===================================
+``sensor``        ``instants (B)`` x ``lanes (L)``               y of every lane at instants k ..
+``command``       ``instants (B)`` x ``lanes (L)``               u of every lane at instants k ..
+``sc_delivered``  ``field (4: lane, stamp, tick, value)`` x n     accepted measurement packets
+``ca_delivered``  ``field (4)`` x n                              accepted command packets
+``plant_ticks``   ``lanes (L)`` x ``ticks (m per period)``       y at every plant tick from period k
+================  ============================================  ===================================
+
+The last ``plant_ticks`` message (index ``K``, one tick) holds the final sample.
 
 Control messages (``episode``, ``ack``, ``go``, ``done``) are ``std_msgs/msg/String`` holding JSON.
 Only ROS nodes import this module (it needs std_msgs); the models never do.

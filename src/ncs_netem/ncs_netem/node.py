@@ -3,8 +3,9 @@
 It holds each packet for its random delay, loses it with its probability and applies the
 time-stamp filter of the receiving end: the same channel objects as the engine
 (:class:`ncs_netem.lanes.LaneRelay` over :func:`ncs_netem.schedule`), seeded per lane with the
-episode's seeds. On ``sensor`` k it releases the measurements that arrived by tick k m
-(``sc_delivered``); on ``command`` k, the commands that land in ticks k m .. k m + m - 1
+episode's seeds. On a ``sensor`` block (instants k .. k + B - 1, the episode's ``block``) it
+releases the measurements that arrived by tick (k + B - 1) m, each with its arrival tick
+(``sc_delivered``); on a ``command`` block, the commands that land in the block's ticks
 (``ca_delivered``). Per-path packet counts are published with ``done``.
 """
 from __future__ import annotations
@@ -63,34 +64,39 @@ class NetemNode(Node):
         self.sc = LaneRelay(PathArrays.of(self.channel("sc"), STREAM_SC), *args)
         self.ca = LaneRelay(PathArrays.of(self.channel("ca"), STREAM_CA), *args)
         self.episode = ep["episode"]
+        self.blocks = 0
         self.hs.request(ep)
 
     @traced
     def on_sensor(self, msg) -> None:
         if self.sc is None:
             return
-        k, t, y = wire.decode(msg)
-        self.sc.send(k, y)
-        rows = self.sc.release(k * self.g.m)
-        self.sc_pub.publish(wire.encode(k, t, rows, ("field", "packets")))
+        k0, t, y = wire.decode(msg)
+        for i in range(y.shape[0]):
+            self.sc.send(k0 + i, y[i])
+        rows = self.sc.release((k0 + y.shape[0] - 1) * self.g.m)
+        self.sc_pub.publish(wire.encode(k0, t, rows, ("field", "packets")))
 
     @traced
     def on_command(self, msg) -> None:
         if self.ca is None:
             return
-        k, t, u = wire.decode(msg)
-        self.ca.send(k, u)
+        k0, t, u = wire.decode(msg)
+        n = u.shape[0]
+        for i in range(n):
+            self.ca.send(k0 + i, u[i])
         g = self.g
-        rows = self.ca.release(k * g.m + g.m - 1)
-        self.ca_pub.publish(wire.encode(k, t, rows, ("field", "packets")))
-        if k == g.n_samples - 1:
+        rows = self.ca.release((k0 + n) * g.m - 1)
+        self.ca_pub.publish(wire.encode(k0, t, rows, ("field", "packets")))
+        self.blocks += 1
+        if k0 + n == g.n_samples:
             counts = {"sc": self.sc.counts_array().tolist(), "ca": self.ca.counts_array().tolist(),
                       "fields": list(COUNT_FIELDS)}
+            b = self.blocks
             self.done_pub.publish(wire.control({"episode": self.episode, "node": "netem", "counts": counts,
                                                 # what the recorder must have before it closes
                                                 # (it hears the same command topic netem relayed)
-                                                "messages": {"sc_delivered": k + 1, "ca_delivered": k + 1,
-                                                             "command": k + 1}}))
+                                                "messages": {"sc_delivered": b, "ca_delivered": b, "command": b}}))
 
 
 def main(args=None) -> int:

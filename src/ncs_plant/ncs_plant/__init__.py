@@ -2,7 +2,7 @@
 from .discrete import DiscretePlant
 from .period import PeriodResponse
 from .presets import PRESETS, describe, preset
-from .simulator import PlantSimulator
+from .simulator import PlantSimulator, max_block
 from .transfer_function import TransferFunction
 
-__all__ = ["DiscretePlant", "PeriodResponse", "PRESETS", "PlantSimulator", "TransferFunction", "describe", "preset"]
+__all__ = ["DiscretePlant", "PeriodResponse", "PRESETS", "PlantSimulator", "TransferFunction", "describe", "max_block", "preset"]

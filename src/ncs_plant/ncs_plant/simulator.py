@@ -7,6 +7,16 @@ from .discrete import DiscretePlant
 from .period import PeriodResponse
 
 
+def max_block(plant: DiscretePlant, m: int) -> int:
+    """The most sampling periods (of ``m`` ticks) whose samples the plant can produce before the
+    actuator values of the first of them have landed: the sample at the end of ``B`` periods
+    reads the input landed ``d`` ticks earlier, so ``(B - 1) m <= d``; ``1`` without a dead time.
+
+    This is the lookahead that lets the distributed testbed carry ``B`` periods per message while
+    staying in lock-step (docs/ros2.md, "Blocks of periods")."""
+    return int(plant.d) // int(m) + 1
+
+
 class PlantSimulator:
     """Advance ``n_lanes`` copies of a :class:`DiscretePlant` one tick at a time.
 
@@ -24,10 +34,12 @@ class PlantSimulator:
         self.n_lanes = n_lanes
         self.block = int(block)
         self.x = np.zeros((n_lanes, plant.n))
-        self._ring = plant.d + self.block  # applied values of the last d + block ticks
+        # landed values of ticks tick - d - 1 .. (landed ahead by up to one block)
+        self._ring = plant.d + 2 * self.block + 1
         self._line = np.zeros((self._ring, n_lanes))
         self._v_prev = np.zeros(n_lanes)
         self.tick = 0
+        self.landed_to = 0  # the actuator values of ticks below this are known (run_block / land)
         self._period = None  # the block's responses (ncs_plant.PeriodResponse), built on first use
 
     def sample(self) -> np.ndarray:
@@ -47,6 +59,7 @@ class PlantSimulator:
     def push(self, applied: np.ndarray) -> None:
         """Record the actuator value held during the current tick."""
         self._line[self.tick % self._ring] = applied
+        self.landed_to = max(self.landed_to, self.tick + 1)
 
     def _v_now(self) -> np.ndarray:
         p = self.p
@@ -57,13 +70,41 @@ class PlantSimulator:
         (shape ``(n_lanes, block)``); returns the output during each of them, and leaves the
         simulator at the tick after the block, as that many :meth:`push` / :meth:`output` /
         :meth:`advance` calls would."""
-        p, m = self.p, self.block
         applied = np.asarray(applied, float)
-        if applied.shape != (self.n_lanes, m):
-            raise ValueError(f"run_block: expected applied values of shape {(self.n_lanes, m)}, "
+        if applied.shape != (self.n_lanes, self.block):
+            raise ValueError(f"run_block: expected applied values of shape {(self.n_lanes, self.block)}, "
                              f"got {applied.shape}")
+        self.land(self.tick, applied)
+        return self.advance_block()
+
+    def land(self, start: int, values: np.ndarray) -> None:
+        """Record the actuator values held during ticks ``start .. start + n - 1`` (``values`` of
+        shape ``(n_lanes, n)``), ahead of the simulation if need be: the plant sees them only ``d``
+        ticks later, so with a dead time the output of the next ``d // m + 1`` sampling instants
+        does not wait for them (:func:`max_block`). Ticks must be landed in order, without gaps."""
+        values = np.asarray(values, float)
+        n = values.shape[1] if values.ndim == 2 else -1
+        if values.ndim != 2 or values.shape[0] != self.n_lanes:
+            raise ValueError(f"land: expected values of shape ({self.n_lanes}, n), got {values.shape}")
+        if start != self.landed_to:
+            raise ValueError(f"land: expected the values from tick {self.landed_to} on, got tick {start}")
+        oldest = self.tick - self.p.d - 1  # the oldest value the next tick still reads
+        if start + n - self._ring > oldest:
+            raise ValueError(f"land: ticks {start}..{start + n - 1} reach too far ahead of tick {self.tick} "
+                             f"(a line of {self._ring} ticks)")
+        ticks = start + np.arange(n)
+        self._line[ticks % self._ring] = values.T
+        self.landed_to = start + n
+
+    def advance_block(self) -> np.ndarray:
+        """Advance ``block`` ticks with the landed values (:meth:`land`) and return the output
+        during each; refused if a value the plant would see (after its dead time) is not landed."""
+        p, m = self.p, self.block
+        need = self.tick + m - p.d  # ticks j - d for j up to tick + m - 1
+        if need > self.landed_to:
+            raise ValueError(f"advance_block: ticks {self.tick}..{self.tick + m - 1} need the actuator values "
+                             f"landed up to tick {need - 1}, known up to {self.landed_to - 1}")
         ticks = self.tick + np.arange(m)
-        self._line[ticks % self._ring] = applied.T
         src = ticks - p.d
         Vn = np.where(src >= 0, self._line[src % self._ring].T, 0.0)
         # the block's input as the input before it plus a step at every tick (mostly zero)

@@ -23,11 +23,12 @@ class DistributedProblem(TuningProblem):
     """A :class:`TuningProblem` whose episodes run on the ROS 2 testbed."""
 
     driver = None
+    block: int | str = "auto"
 
     def _run(self, P: np.ndarray, seeds: np.ndarray, name: str) -> np.ndarray:
         from ncs_bringup.score import score
         self.driver.set_controller(P)
-        rec = self.driver.run_episode(seeds, self.loop.to_dict(), P, name=name)
+        rec = self.driver.run_episode(seeds, self.loop.to_dict(), P, name=name, block=self.block)
         return score(rec["path"])["J"]
 
     def evaluate(self, X, generation):
@@ -58,6 +59,8 @@ class TunerNode(Node):
         d("seed", 0)
         d("reeval_seeds", 20)
         d("out_dir", "out/ros_tune")
+        d("block", 0, ParameterDescriptor(description="sampling periods per message; 0 = as many as the plant's "
+                                                        "dead time allows"))
         d("bounds", [0.0], ParameterDescriptor(description="low/high pairs for Kp Ki Kd [lambda mu]; [0.0] = defaults"))
         from ncs_bringup.driver import Driver
         self.driver = Driver(self, self.get_namespace())
@@ -71,6 +74,7 @@ class TunerNode(Node):
         bounds = np.array(b).reshape(-1, 2) if len(b) > 1 else None
         prob = DistributedProblem(loop, p("controller"), bounds=bounds, repeats=p("repeats"), seed=p("seed"))
         prob.driver = self.driver
+        prob.block = int(p("block")) or "auto"
         self.driver.wait_ready(60.0)
         out = Path(p("out_dir"))
         out.mkdir(parents=True, exist_ok=True)
