@@ -251,6 +251,9 @@ def test_launch_tune_writes_tuner_parameters_the_params_file_accepts(tmp_path, a
     a = ap.parse_args(["launch", "tune", *argv])
     d = tuner_params(a, tmp_path / "p.yaml", tmp_path)
     assert set(d) <= KEYS["tuner"] and d["block"] == block
+    if not argv:                             # wall-clock pacing: one period per message by default
+        a.real_time_factor = 1.0
+        assert tuner_params(a, tmp_path / "p.yaml", tmp_path)["block"] == 1
     a.block = "many"
     with pytest.raises(SystemExit, match="expected 'auto' or a whole number"):
         tuner_params(a, tmp_path / "p.yaml", tmp_path)

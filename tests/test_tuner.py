@@ -158,6 +158,30 @@ def test_ga_population_mutation_follows_the_population_spread():
     np.testing.assert_allclose(d.std(axis=0), [0.5, 0.5, 0.05], rtol=0.03)
 
 
+def test_ga_restarts_a_converged_population_keeping_the_elites():
+    """Spread below 1 % of every range: the next generation keeps the two elites and replaces the
+    rest, half uniform over the bounds, half near the best; one generation's evaluations."""
+    s = _hand_built_ga(restart=0.01, elite=2)
+    s.pop = np.array([[2.0, 2.0, 0.2], [2.01, 2.0, 0.2], [2.0, 2.02, 0.2], [2.0, 2.0, 0.201]])
+    s.fit = np.array([4.0, 3.0, 2.0, 1.0])
+    s.gen, s.generations = 10, 100
+    assert s.converged()
+    nfev = s.nfev
+    s._generation()
+    np.testing.assert_array_equal(s.pop[:2], [[2.0, 2.0, 0.201], [2.0, 2.02, 0.2]])  # the elites, best first
+    assert s.nfev == nfev + 2 and s.restarts == [11]
+    assert np.max(s.pop[2:].std(axis=0) / [10, 10, 1]) > 0.01                         # spread again
+    assert np.all(s.pop >= s.problem.bounds[:, 0]) and np.all(s.pop <= s.problem.bounds[:, 1])
+    s.pop = np.array([[2.0, 2.0, 0.2], [2.01, 2.0, 0.2], [2.0, 2.02, 0.2], [2.0, 2.0, 0.201]])
+    s.gen = 90                                                      # the last tenth: no restart
+    assert not s.converged()
+    s.gen = 10
+    s.restart = 0.0                                                 # off
+    assert not s.converged()
+    t = _hand_built_ga(restart=0.01)                                # the hand-built population is spread
+    assert not t.converged()
+
+
 def test_crn_gives_identical_episodes_to_identical_candidates():
     p = small_problem(crn=True)
     x = np.array([[2.6, 1.3, 0.05], [2.6, 1.3, 0.05]])
@@ -228,9 +252,10 @@ def test_scipy_baseline_runs_same_budget():
     (lambda: GASolver(small_problem(), pop_size=4, elite=4), "elite count"),
     (lambda: GASolver(small_problem(), crossover="arithmetic"), "GA crossover"),
     (lambda: GASolver(small_problem(), mutation="uniform"), "GA mutation"),
+    (lambda: GASolver(small_problem(), restart=1.5), "restart threshold"),
     (lambda: DESolver(small_problem(), "DE/rand/1", F=0.0), "F"),
 ], ids=["inverted", "empty", "wrong-dim", "controller", "repeats", "algorithm", "pop-too-small", "budget",
-        "elite", "ga-crossover", "ga-mutation", "F"])
+        "elite", "ga-crossover", "ga-mutation", "ga-restart", "F"])
 def test_bad_tuner_input(make, name):
     with pytest.raises(NCSValueError) as ei:
         make()

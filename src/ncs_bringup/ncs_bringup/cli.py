@@ -68,7 +68,7 @@ def _block(text: str) -> int | str:
 
 def tuner_params(a: argparse.Namespace, pf, out) -> dict:
     """The tuner node's parameters for ``ncs launch tune`` (its ``block``: 0 = auto)."""
-    block = _block(a.block or "auto")
+    block = _block(a.block or ("1" if getattr(a, "real_time_factor", 0.0) > 0 else "auto"))
     return {"params_file": str(pf), "controller": a.controller, "algorithm": a.algorithm,
             "generations": a.generations, "population": a.population, "repeats": a.repeats, "seed": a.seed0,
             "reeval_seeds": a.reeval_seeds, "out_dir": str(out), "block": 0 if block == "auto" else block}
@@ -83,6 +83,9 @@ def cmd_launch(a: argparse.Namespace) -> int:
     if a.mode == "nodes":
         return cmd_nodes(a, scope)
     loop, P = _loop_and_params(a)
+    if a.real_time_factor > 0 and (a.block or "1") != "1":
+        raise SystemExit(f"ncs launch: --real-time-factor {a.real_time_factor:g} paces every sample: it needs "
+                         f"--block 1, got --block {a.block}")
     out = Path(a.out)
     seeds = np.arange(a.seed0, a.seed0 + a.lanes)
     P = np.repeat(P, a.lanes, axis=0) if P.shape[0] == 1 else P

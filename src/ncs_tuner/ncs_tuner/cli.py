@@ -33,6 +33,9 @@ def add_tune_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--ga-mutation", choices=("population", "gaussian"), default="population",
                    help="GA mutation: Gaussian scaled by the population's spread (default) or by 0.1 of the "
                         "range, shrinking (MATLAB's mutationgaussian)")
+    g.add_argument("--ga-restart", type=float, default=0.01, metavar="FRACTION",
+                   help="GA restart when every parameter's spread is below this fraction of its range "
+                        "(default 0.01; 0: never)")
     g.add_argument("--no-crn", action="store_true", help="independent seeds per candidate (no common random numbers)")
     g.add_argument("--bounds", type=float, nargs="+", metavar="LO HI",
                    help="low/high pairs for Kp Ki Kd [lambda mu] (default: gains 0 100, orders 0 2)")
@@ -64,7 +67,8 @@ def cmd_tune(a: argparse.Namespace) -> int:
     rep = tune(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR, seed=a.seed,
                callback=progress_printer(every=max(1, a.generations // 20)), checkpoint=None if name == "scipy" else ck,
                reeval_seeds=a.reeval_seeds,
-               **({"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation} if name == "GA" else {}))
+               **({"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation, "ga_restart": a.ga_restart}
+                  if name == "GA" else {}))
     wall = time.perf_counter() - t0
     mu, lo, hi = rep.J()
     names = ["Kp", "Ki", "Kd", "lambda", "mu"][: problem.dim]
@@ -116,7 +120,7 @@ def cmd_study(a: argparse.Namespace) -> int:
         for c in res["claims"]:
             print(f"- [{c['verdict']}] {c['claim']}: {c['measured']}")
         return 0
-    ga = {"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation}
+    ga = {"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation, "ga_restart": a.ga_restart}
     if a.which == "spread":
         from .study import seed_spread
         if not a.only:
@@ -156,5 +160,7 @@ def register(sub) -> None:
     p.add_argument("--ga-crossover", choices=("blend", "scattered"), default="blend", help="the GA runs' crossover")
     p.add_argument("--ga-mutation", choices=("population", "gaussian"), default="population",
                    help="the GA runs' mutation (scattered + gaussian: MATLAB's unconstrained defaults)")
+    p.add_argument("--ga-restart", type=float, default=0.01, metavar="FRACTION",
+                   help="the GA runs' restart threshold (0: never; docs/tuning.md)")
     p.add_argument("--study", help="figures: use the re-tuned gains of this study folder instead of the paper's")
     p.set_defaults(func=cmd_study)

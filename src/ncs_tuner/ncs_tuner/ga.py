@@ -17,6 +17,15 @@ Operators (``crossover``, ``mutation``):
   parameter's range, shrinking linearly to 0 at the last generation (MATLAB's ``mutationgaussian``
   with scale 0.1 and shrink 1).
 
+Restarts (``restart``, default 0.01): when every parameter's spread across the population has
+fallen below that fraction of its range, the population has converged and further generations
+only refine one basin; the next generation then keeps the elites and replaces the other members,
+half by uniform draws over the bounds and half by the best member plus Gaussian noise of 0.1 of
+each range (a cataclysmic restart in the manner of CHC, Eshelman 1991), at the cost of one
+ordinary generation. No restart in the last tenth of the generations; ``restart=0`` turns them
+off. With 20 members on the paper's bounds it makes a run that misses the paper's tolerance
+rarer (over 20 run seeds: P1/FOPID 6 to 3, P2/FOPID 11 to 7; docs/tuning.md, "Restarts").
+
 How this relates to MATLAB's ``ga`` (which the paper used): rank scaling, stochastic uniform
 selection, elite count and crossover fraction are MATLAB's defaults; ``crossover="scattered",
 mutation="gaussian"`` is MATLAB's unconstrained default pair. MATLAB's default mutation for
@@ -29,6 +38,9 @@ in ``ncs study spread --only t3_ga``); docs/tuning.md gives the figures.
 
 References
 ----------
+Eshelman, L. J. (1991). The CHC adaptive search algorithm: how to have safe search when engaging
+in nontraditional genetic recombination. Foundations of Genetic Algorithms 1, 265-283.
+
 Eshelman, L. J. & Schaffer, J. D. (1993). Real-coded genetic algorithms and interval-schemata.
 Foundations of Genetic Algorithms 2, 187-202.
 """
@@ -41,6 +53,9 @@ from ncs_core import validate as v
 from .solver import Solver
 from .strategies import bounce_back
 
+#: Default restart threshold (fraction of each parameter's range; docs/tuning.md, "Restarts").
+RESTART = 0.01
+
 
 class GASolver(Solver):
     algorithm = "GA"
@@ -51,7 +66,7 @@ class GASolver(Solver):
 
     def __init__(self, problem, elite: int = 2, crossover_fraction: float = 0.8, crossover: str = "blend",
                  mutation: str = "population", mutation_scale: float | None = None, alpha: float = 0.5,
-                 mutation_floor: float = 1e-3, **kw):
+                 mutation_floor: float = 1e-3, restart: float = RESTART, **kw):
         self.elite = v.integer("elite count", elite, lo=0)
         self.crossover_fraction = v.real("crossover fraction", crossover_fraction, lo=0.0, hi=1.0)
         if crossover not in self.CROSSOVERS:
@@ -63,6 +78,8 @@ class GASolver(Solver):
         self.mutation_scale = v.positive("mutation scale", default_scale if mutation_scale is None else mutation_scale)
         self.alpha = v.real("blend alpha", alpha, lo=0.0)
         self.mutation_floor = v.real("mutation floor", mutation_floor, lo=0.0, hi=1.0)
+        self.restart = v.real("restart threshold", restart, lo=0.0, hi=1.0)
+        self.restarts: list[int] = []  # the generations that were restarts
         super().__init__(problem, **kw)
         if self.elite >= self.pop_size:
             raise v.NCSValueError("elite count", f"fewer than the population ({self.pop_size})", self.elite)
@@ -70,8 +87,14 @@ class GASolver(Solver):
     def _settings(self) -> dict:
         return {"elite": self.elite, "crossover_fraction": self.crossover_fraction, "crossover": self.crossover,
                 "mutation": self.mutation, "mutation_scale": self.mutation_scale, "alpha": self.alpha,
-                "mutation_floor": self.mutation_floor,
+                "mutation_floor": self.mutation_floor, "restart": self.restart,
                 "generations": self.generations}
+
+    def _extra_state(self) -> dict:
+        return {"restarts": list(self.restarts)}
+
+    def _load_extra(self, extra: dict) -> None:
+        self.restarts = [int(g) for g in extra.get("restarts", [])]
 
     def _init_population(self) -> None:
         self.pop = self._uniform(self.pop_size)
@@ -88,7 +111,34 @@ class GASolver(Solver):
         chosen = order[np.minimum(idx, self.pop_size - 1)]
         return self.rng.permutation(chosen)
 
+    def converged(self) -> bool:
+        """True when a restart is due: every parameter's spread across the population is below
+        ``restart`` of its range, outside the last tenth of the generations."""
+        if self.restart <= 0.0 or self.gen + 1 >= self.generations - max(1, self.generations // 10):
+            return False
+        b = self.problem.bounds
+        return bool(np.max(self.pop.std(axis=0) / (b[:, 1] - b[:, 0])) < self.restart)
+
+    def _restart(self) -> None:
+        """The elites stay; the other members are new: half uniform over the bounds, half the best
+        plus Gaussian noise of 0.1 of each range (clipped). One generation's evaluations."""
+        b = self.problem.bounds
+        width = b[:, 1] - b[:, 0]
+        order = np.argsort(self.fit, kind="stable")
+        keep = order[: self.elite]
+        n_new = self.pop_size - self.elite
+        half = n_new // 2
+        uniform = self._uniform(half)
+        near = self.pop[order[0]] + 0.1 * width * self.rng.standard_normal((n_new - half, width.size))
+        fresh = np.vstack([uniform, np.clip(near, b[:, 0], b[:, 1])])
+        f_new = self._evaluate(fresh, self.gen + 1)
+        self.pop = np.vstack([self.pop[keep], fresh])
+        self.fit = np.concatenate([self.fit[keep], f_new])
+        self.restarts.append(self.gen + 1)
+
     def _generation(self) -> None:
+        if self.converged():
+            return self._restart()
         n = self.pop_size
         order = np.argsort(self.fit, kind="stable")
         elites = order[: self.elite]

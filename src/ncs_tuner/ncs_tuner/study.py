@@ -46,6 +46,7 @@ class Budget:
     reeval_seeds: int = 100
     ga_crossover: str = "blend"      # the GA's operators (ncs_tuner.ga): "scattered" and "gaussian"
     ga_mutation: str = "population"  # are MATLAB's unconstrained defaults
+    ga_restart: float = 0.01         # the GA's restart threshold (0: none)
 
     @classmethod
     def quick(cls, **kw) -> "Budget":
@@ -117,7 +118,8 @@ def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = 
     t0 = time.perf_counter()
     rep: TuneReport = tune(problem, run.algorithm, pop_size=budget.pop_size, generations=budget.generations,
                            seed=seed, reeval_seeds=budget.reeval_seeds,
-                           **({"ga_crossover": budget.ga_crossover, "ga_mutation": budget.ga_mutation}
+                           **({"ga_crossover": budget.ga_crossover, "ga_mutation": budget.ga_mutation,
+                               "ga_restart": budget.ga_restart}
                               if run.algorithm == "GA" else {}),
                            checkpoint=None if run.algorithm == "scipy" else out / "checkpoints" / f"{run.key}.ckpt",
                            callback=progress_printer(every=max(1, budget.generations // 4)) if verbose else None)
@@ -226,7 +228,8 @@ def seed_spread(out: str | Path, only: list[str], seeds: int = 5, quick: bool = 
     rows = []
     lines = ["# Seed spread", "", f"Each run repeated with run seeds 0-{seeds - 1} (seed 0 is the study's run); "
              f"budget: population {budget.pop_size}, {budget.generations} generations, {budget.repeats} "
-             f"repeats; GA operators {budget.ga_crossover} crossover, {budget.ga_mutation} mutation; "
+             f"repeats; GA operators {budget.ga_crossover} crossover, {budget.ga_mutation} mutation, "
+             f"restart threshold {budget.ga_restart:g}; "
              f"J re-evaluated on {budget.reeval_seeds} fresh seeds. Wall time {wall:.1f} s.", "",
              "| run | paper J_min | tolerance | J re-evaluated per seed | within | median |", "|---|---|---|---|---|---|"]
     for r in runs:
