@@ -32,6 +32,10 @@ RECORDED = {
 }
 
 
+#: the nodes whose ``done`` (with the message counts they published) closes an episode
+PRODUCERS = ("plant", "netem")
+
+
 def _type(full: str):
     import importlib
     pkg, _, name = full.split("/")
@@ -97,7 +101,7 @@ class RecorderNode(Node):
         self.writer.add_message(channel_id=self.channels["episode"], log_time=t, publish_time=t,
                                 data=serialize_message(msg), sequence=0)
         self.episode = ep["episode"]
-        self.waiting = {"plant", "netem"}
+        self.waiting = set(PRODUCERS)
         self.expected: dict = {}
         self.got = {t: 0 for t in RECORDED}
         self.seq = 0
@@ -126,6 +130,9 @@ class RecorderNode(Node):
             self.counts = d.get("counts")
         self.expected.update(d.get("messages", {}))
         self.waiting.discard(d.get("node"))
+        # the done messages are recorded too, by their own (raw) subscription, which may hear
+        # this one after this callback: wait until each producer's done is in the file
+        self.expected["done"] = len(PRODUCERS) - len(self.waiting)
         self._maybe_finish()
 
     def _maybe_finish(self) -> None:
