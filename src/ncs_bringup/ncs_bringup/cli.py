@@ -68,7 +68,7 @@ def _block(text: str) -> int | str:
 
 def tuner_params(a: argparse.Namespace, pf, out) -> dict:
     """The tuner node's parameters for ``ncs launch tune`` (its ``block``: 0 = auto)."""
-    block = _block(a.block or ("1" if getattr(a, "real_time_factor", 0.0) > 0 else "auto"))
+    block = _block(a.block or ("1" if a.real_time_factor > 0 else "auto"))
     return {"params_file": str(pf), "controller": a.controller, "algorithm": a.algorithm,
             "generations": a.generations, "population": a.population, "repeats": a.repeats, "seed": a.seed0,
             "reeval_seeds": a.reeval_seeds, "out_dir": str(out), "block": 0 if block == "auto" else block}

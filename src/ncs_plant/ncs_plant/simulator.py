@@ -83,9 +83,9 @@ class PlantSimulator:
         ticks later, so with a dead time the output of the next ``d // m + 1`` sampling instants
         does not wait for them (:func:`max_block`). Ticks must be landed in order, without gaps."""
         values = np.asarray(values, float)
-        n = values.shape[1] if values.ndim == 2 else -1
         if values.ndim != 2 or values.shape[0] != self.n_lanes:
             raise ValueError(f"land: expected values of shape ({self.n_lanes}, n), got {values.shape}")
+        n = values.shape[1]
         if start != self.landed_to:
             raise ValueError(f"land: expected the values from tick {self.landed_to} on, got tick {start}")
         oldest = self.tick - self.p.d - 1  # the oldest value the next tick still reads

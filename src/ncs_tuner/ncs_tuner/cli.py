@@ -12,8 +12,25 @@ import numpy as np
 from ncs_engine import simulate
 from ncs_engine.cli_common import add_loop_args, loop_from_args
 
+from .ga import CROSSOVERS, MUTATIONS, RESTART
 from .problem import REEVAL, TuningProblem
 from .tune import ALGORITHMS, algorithm_name, progress_printer, tune
+
+
+def add_ga_args(p) -> None:
+    """The GA's operator options (``ncs tune`` and ``ncs study``); defaults from :mod:`ncs_tuner.ga`."""
+    p.add_argument("--ga-crossover", choices=CROSSOVERS, default=CROSSOVERS[0],
+                   help="GA crossover: BLX-0.5 blend (default) or MATLAB's scattered")
+    p.add_argument("--ga-mutation", choices=MUTATIONS, default=MUTATIONS[0],
+                   help="GA mutation: Gaussian scaled by the population's spread (default) or by 0.1 of the "
+                        "range, shrinking (MATLAB's mutationgaussian)")
+    p.add_argument("--ga-restart", type=float, default=RESTART, metavar="FRACTION",
+                   help=f"GA restart when every parameter's spread is below this fraction of its range "
+                        f"(default {RESTART:g}; 0: never; docs/tuning.md)")
+
+
+def ga_options(a: argparse.Namespace) -> dict:
+    return {"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation, "ga_restart": a.ga_restart}
 
 
 def add_tune_args(p: argparse.ArgumentParser) -> None:
@@ -28,14 +45,7 @@ def add_tune_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--repeats", type=int, default=10, help="episodes averaged per evaluation")
     g.add_argument("--F", type=float, default=0.85)
     g.add_argument("--CR", type=float, default=0.5)
-    g.add_argument("--ga-crossover", choices=("blend", "scattered"), default="blend",
-                   help="GA crossover: BLX-0.5 blend (default) or MATLAB's scattered")
-    g.add_argument("--ga-mutation", choices=("population", "gaussian"), default="population",
-                   help="GA mutation: Gaussian scaled by the population's spread (default) or by 0.1 of the "
-                        "range, shrinking (MATLAB's mutationgaussian)")
-    g.add_argument("--ga-restart", type=float, default=0.01, metavar="FRACTION",
-                   help="GA restart when every parameter's spread is below this fraction of its range "
-                        "(default 0.01; 0: never)")
+    add_ga_args(g)
     g.add_argument("--no-crn", action="store_true", help="independent seeds per candidate (no common random numbers)")
     g.add_argument("--bounds", type=float, nargs="+", metavar="LO HI",
                    help="low/high pairs for Kp Ki Kd [lambda mu] (default: gains 0 100, orders 0 2)")
@@ -67,8 +77,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
     rep = tune(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR, seed=a.seed,
                callback=progress_printer(every=max(1, a.generations // 20)), checkpoint=None if name == "scipy" else ck,
                reeval_seeds=a.reeval_seeds,
-               **({"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation, "ga_restart": a.ga_restart}
-                  if name == "GA" else {}))
+               **(ga_options(a) if name == "GA" else {}))
     wall = time.perf_counter() - t0
     mu, lo, hi = rep.J()
     names = ["Kp", "Ki", "Kd", "lambda", "mu"][: problem.dim]
@@ -120,7 +129,7 @@ def cmd_study(a: argparse.Namespace) -> int:
         for c in res["claims"]:
             print(f"- [{c['verdict']}] {c['claim']}: {c['measured']}")
         return 0
-    ga = {"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation, "ga_restart": a.ga_restart}
+    ga = ga_options(a)
     if a.which == "spread":
         from .study import seed_spread
         if not a.only:
@@ -157,10 +166,6 @@ def register(sub) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="runs at once, each in its own process with one engine thread (default: one per core)")
     p.add_argument("--seeds", type=int, default=5, help="spread: run seeds 0..N-1 (default 5)")
-    p.add_argument("--ga-crossover", choices=("blend", "scattered"), default="blend", help="the GA runs' crossover")
-    p.add_argument("--ga-mutation", choices=("population", "gaussian"), default="population",
-                   help="the GA runs' mutation (scattered + gaussian: MATLAB's unconstrained defaults)")
-    p.add_argument("--ga-restart", type=float, default=0.01, metavar="FRACTION",
-                   help="the GA runs' restart threshold (0: never; docs/tuning.md)")
+    add_ga_args(p)
     p.add_argument("--study", help="figures: use the re-tuned gains of this study folder instead of the paper's")
     p.set_defaults(func=cmd_study)

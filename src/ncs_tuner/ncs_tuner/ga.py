@@ -53,7 +53,10 @@ from ncs_core import validate as v
 from .solver import Solver
 from .strategies import bounce_back
 
-#: Default restart threshold (fraction of each parameter's range; docs/tuning.md, "Restarts").
+#: The operators (the first of each is the default) and the default restart threshold (a
+#: fraction of each parameter's range; docs/tuning.md, "Restarts"): one place for every caller.
+CROSSOVERS = ("blend", "scattered")
+MUTATIONS = ("population", "gaussian")
 RESTART = 0.01
 
 
@@ -61,11 +64,10 @@ class GASolver(Solver):
     algorithm = "GA"
     min_pop = 3
 
-    CROSSOVERS = ("blend", "scattered")
-    MUTATIONS = ("population", "gaussian")
+    CROSSOVERS, MUTATIONS = CROSSOVERS, MUTATIONS
 
-    def __init__(self, problem, elite: int = 2, crossover_fraction: float = 0.8, crossover: str = "blend",
-                 mutation: str = "population", mutation_scale: float | None = None, alpha: float = 0.5,
+    def __init__(self, problem, elite: int = 2, crossover_fraction: float = 0.8, crossover: str = CROSSOVERS[0],
+                 mutation: str = MUTATIONS[0], mutation_scale: float | None = None, alpha: float = 0.5,
                  mutation_floor: float = 1e-3, restart: float = RESTART, **kw):
         self.elite = v.integer("elite count", elite, lo=0)
         self.crossover_fraction = v.real("crossover fraction", crossover_fraction, lo=0.0, hi=1.0)

@@ -25,6 +25,7 @@ from ncs_engine import LoopSpec, simulate
 from ncs_netem import NetworkSpec
 from ncs_plant import TransferFunction
 
+from .ga import CROSSOVERS, MUTATIONS, RESTART
 from .problem import LUMPED_CHECK, REEVAL, TuningProblem
 from .tune import TuneReport, progress_printer, tune
 
@@ -44,9 +45,13 @@ class Budget:
     generations: int = 200
     repeats: int = 10
     reeval_seeds: int = 100
-    ga_crossover: str = "blend"      # the GA's operators (ncs_tuner.ga): "scattered" and "gaussian"
-    ga_mutation: str = "population"  # are MATLAB's unconstrained defaults
-    ga_restart: float = 0.01         # the GA's restart threshold (0: none)
+    ga_crossover: str = CROSSOVERS[0]  # the GA's operators (ncs_tuner.ga): "scattered" and "gaussian"
+    ga_mutation: str = MUTATIONS[0]    # are MATLAB's unconstrained defaults
+    ga_restart: float = RESTART        # the GA's restart threshold (0: none)
+
+    def ga_options(self) -> dict:
+        """The GA's keyword arguments for :func:`ncs_tuner.tune`."""
+        return {"ga_crossover": self.ga_crossover, "ga_mutation": self.ga_mutation, "ga_restart": self.ga_restart}
 
     @classmethod
     def quick(cls, **kw) -> "Budget":
@@ -118,9 +123,7 @@ def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = 
     t0 = time.perf_counter()
     rep: TuneReport = tune(problem, run.algorithm, pop_size=budget.pop_size, generations=budget.generations,
                            seed=seed, reeval_seeds=budget.reeval_seeds,
-                           **({"ga_crossover": budget.ga_crossover, "ga_mutation": budget.ga_mutation,
-                               "ga_restart": budget.ga_restart}
-                              if run.algorithm == "GA" else {}),
+                           **(budget.ga_options() if run.algorithm == "GA" else {}),
                            checkpoint=None if run.algorithm == "scipy" else out / "checkpoints" / f"{run.key}.ckpt",
                            callback=progress_printer(every=max(1, budget.generations // 4)) if verbose else None)
     rec = {"key": run.key, "table": run.table, "algorithm": run.algorithm, "plant": run.plant,

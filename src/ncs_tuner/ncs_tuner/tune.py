@@ -13,7 +13,7 @@ from ncs_core import validate as v
 from ncs_engine import mean_ci
 
 from .de import DESolver
-from .ga import GASolver
+from .ga import CROSSOVERS, MUTATIONS, RESTART, GASolver
 from .problem import SELECT, TuningProblem
 from .solver import Solver, TuneResult
 from .strategies import STRATEGIES
@@ -112,14 +112,14 @@ def progress_printer(stream=sys.stderr, every: int = 10) -> Callable[[Solver], N
 def make_solver(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int = 20,
                 generations: int = 200, F: float = 0.85, CR: float = 0.5, seed: int = 0,
                 callback=None, checkpoint: str | Path | None = None, elite: int = 2,
-                crossover_fraction: float = 0.8, ga_crossover: str = "blend",
-                ga_mutation: str = "population", ga_restart: float | None = None) -> Solver:
+                crossover_fraction: float = 0.8, ga_crossover: str = CROSSOVERS[0],
+                ga_mutation: str = MUTATIONS[0], ga_restart: float = RESTART) -> Solver:
     name = algorithm_name(algorithm)
     common = dict(pop_size=pop_size, generations=generations, rng=np.random.default_rng(seed),
                   callback=callback, checkpoint=checkpoint)
     if name == "GA":
         return GASolver(problem, elite=elite, crossover_fraction=crossover_fraction, crossover=ga_crossover,
-                        mutation=ga_mutation, **({} if ga_restart is None else {"restart": ga_restart}), **common)
+                        mutation=ga_mutation, restart=ga_restart, **common)
     if name == "scipy":
         raise v.NCSValueError("algorithm", "a solver of this package (use scipy_baseline for 'scipy')", name)
     return DESolver(problem, name, F=F, CR=CR, **common)
