@@ -5,9 +5,10 @@
 
 Part 1 runs ``ncs study paper`` (every tuning of Tables 1-5, 20 x 200, R = 10) into a fresh folder
 and prints the wall time and episodes per second (``--jobs N``: runs at once; default one per
-core, each run then using one engine thread). Part 2 runs one representative tuning (P1 FOPID,
-DE/rand/1 at the paper's budget) twice, side by side: through this project's solver (batched
-generation, both cores via the engine's threads), and through
+core, each run then using one engine thread), with the machine's pace just before and after (the
+engine's one-thread rate: on a shared machine it varies by a third from hour to hour). Part 2
+runs one representative tuning (P1 FOPID, DE/rand/1 at the paper's budget) twice, side by side:
+through this project's solver (batched generation, both cores via the engine's threads), and through
 ``scipy.optimize.differential_evolution(workers=2)`` calling the engine once per candidate (each
 worker one thread); it prints both wall times and their ratio, and the study time scipy would need
 at that ratio.
@@ -55,6 +56,26 @@ class _Objective:
         return float(f[0])
 
 
+def engine_rate(repeat: int = 3) -> float:
+    """The machine's pace: P1 PID episodes/s of the engine on one thread (400 distinct seeds, best
+    of ``repeat``). Printed before and after the study, so that wall times of runs made on a busier
+    or quieter shared machine can be compared."""
+    import numba
+
+    from ncs_engine import LoopSpec, simulate
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    loop, seeds = LoopSpec.paper("P1"), np.arange(400)
+    simulate(loop, [2.6, 1.33, 0.049], seeds[:16], full_metrics=False)
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        simulate(loop, [2.6, 1.33, 0.049], seeds, full_metrics=False)
+        best = min(best, time.perf_counter() - t0)
+    numba.set_num_threads(threads)
+    return seeds.size / best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--subset", action="store_true", help="one run per table instead of the whole study")
@@ -66,6 +87,7 @@ def main() -> None:
     from ncs_tuner.tune import tune
     from ncs_engine import LoopSpec
     if not a.skip_study:
+        pace0 = engine_rate()
         with tempfile.TemporaryDirectory() as d:
             only = ["t1_no", "t2_de-rand-1", "t3_ga", "t4_de-rand-1", "t5_lag_dominated_pid"] if a.subset else None
             t0 = time.perf_counter()
@@ -75,6 +97,8 @@ def main() -> None:
             r["reeval_seeds"] * len(r["runners_up"]) + r["select_seeds"] * r["candidates"] for r in res["records"])
         print(f"study ({'subset of ' if a.subset else ''}{len(res['records'])} runs, paper budget, "
               f"{res['jobs']} runs at once): {wall:.1f} s wall, {eps} episodes, {eps / wall:.0f} episodes/s")
+        print(f"machine pace (engine, P1 PID, one thread) before / after the study: {pace0:.0f} / "
+              f"{engine_rate():.0f} episodes/s")
     else:
         wall = None
     t0 = time.perf_counter()

@@ -110,7 +110,7 @@ def test_replay_republishes_the_recording(episode):
 
 @needs_netns
 def test_every_node_exits_cleanly(episode):
-    assert episode["exit_codes"] == {"plant": 0, "controller": 0, "netem": 0, "recorder": 0}
+    assert episode["exit_codes"] == {"plant": 0, "controller": 0, "netem": 0, "recorder": 0}, episode["logs"]
 
 
 @needs_netns
@@ -321,3 +321,39 @@ def test_cdr_decoder_reads_what_rclpy_serializes(shape, labels):
     assert (k2, t2) == (7, 0.07) and np.array_equal(q2, p)
     with pytest.raises(ValueError, match="expected a CDR encapsulation header"):
         wire.decode_cdr(b"\x01\x00" + bytes(out[2:]))
+
+
+class _FakeExecutor:
+    """Enough of an rclpy executor for the spin loop: counts wake-ups, never shuts down."""
+
+    class _Ctx:
+        def ok(self) -> bool:
+            return True
+
+    def __init__(self, stop_after: int, stop):
+        self.context, self.woken, self.nodes = self._Ctx(), 0, []
+        self.stop_after, self.stop = stop_after, stop
+
+    def add_node(self, node):
+        self.nodes.append(node)
+
+    def remove_node(self, node):
+        self.nodes.remove(node)
+
+    def spin_once(self, timeout_sec=None):
+        self.woken += 1
+        if self.woken == self.stop_after:
+            self.stop.set()  # what SIGTERM's handler does when its KeyboardInterrupt is swallowed
+
+
+def test_spin_loop_ends_on_sigterm_flag_even_if_its_exception_was_swallowed():
+    """A KeyboardInterrupt raised in a signal handler while a __del__ runs is dropped by Python (a
+    recorder once spun on until SIGKILL that way); the loop also watches the flag the handler sets."""
+    from ncs_core import rosnode
+    rosnode._STOP.clear()
+    ex = _FakeExecutor(3, rosnode._STOP)
+    try:
+        rosnode._spin("node", ex)
+    finally:
+        rosnode._STOP.clear()
+    assert ex.woken == 3 and ex.nodes == []

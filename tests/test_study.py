@@ -27,7 +27,7 @@ def test_study_covers_every_table_row():
 @pytest.fixture(scope="module")
 def quick_study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6)
+    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6, select_seeds=4)
     res = run_study(out, budget=budget, verbose=False, only=["t1_", "t2_de-rand-1", "t2_ga", "t4_pid", "t5_lag"])
     return out, res
 
@@ -55,7 +55,7 @@ def test_study_results_do_not_depend_on_how_many_runs_go_at_once(quick_study, tm
     same runs one after the other in this process give the same gains, J and histories."""
     out, res = quick_study
     assert res["jobs"] == min(len(res["records"]), default_jobs())
-    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6)
+    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6, select_seeds=4)
     serial = run_study(tmp_path, budget=budget, verbose=False, only=["t2_de-rand-1", "t5_lag"], jobs=1)
     assert serial["jobs"] == 1
     by_key = {r["key"]: r for r in res["records"]}
@@ -70,7 +70,7 @@ def test_seed_spread_repeats_a_run_and_its_seed_0_is_the_study_run(quick_study, 
     from ncs_core.errors import NCSValueError
     from ncs_tuner.study import seed_spread
     out, res = quick_study
-    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6)
+    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6, select_seeds=4)
     sp = seed_spread(tmp_path, ["t5_lag_dominated_pid"], seeds=2, budget=budget)
     (row,) = sp["rows"]
     study_J = {r["key"]: r["J_reeval"] for r in res["records"]}["t5_lag_dominated_pid"]
@@ -88,7 +88,7 @@ def test_study_refuses_a_bad_jobs_count(tmp_path):
 
 def test_quick_study_resumes_from_finished_runs(quick_study):
     out, res = quick_study
-    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6)
+    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6, select_seeds=4)
     again = run_study(out, budget=budget, verbose=False, only=["t1_", "t2_de-rand-1", "t2_ga", "t4_pid", "t5_lag"])
     assert [r["J_reeval"] for r in again["records"]] == [r["J_reeval"] for r in res["records"]]
     assert again["wall_s"] < res["wall_s"]
@@ -97,12 +97,13 @@ def test_quick_study_resumes_from_finished_runs(quick_study):
 def test_ncs_tune_cli_end_to_end(tmp_path, capsys):
     out = tmp_path / "tune"
     rc = ncs(["tune", "--plant", "P1", "--controller", "pid", "--algorithm", "rand1", "--generations", "3",
-              "--population", "6", "--repeats", "2", "--reeval-seeds", "5", "--horizon", "10", "--out", str(out)])
+              "--population", "6", "--repeats", "2", "--reeval-seeds", "5", "--select-seeds", "3", "--horizon", "10",
+              "--out", str(out)])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "J re-evaluated on 5 fresh seeds" in text
+    assert "J re-evaluated on 5 fresh seeds" in text and "on 3 selection seeds" in text
     d = json.loads((out / "result.json").read_text())
-    assert len(d["x"]) == 3 and d["nfev"] == 6 * 4
+    assert len(d["x"]) == 3 and d["nfev"] == 6 * 4 and d["select_seeds"] == 3
     assert (out / "response.png").stat().st_size > 5000 and (out / "checkpoint.ckpt").exists()
 
 
@@ -120,8 +121,10 @@ def test_ncs_simulate_cli(tmp_path, capsys):
     (["simulate", "--params", "1", "2", "3", "--delay", "uniform:0.2:0.1"], "delay bounds"),
     (["tune", "--algorithm", "DE/rand/9", "--generations", "1"], "algorithm"),
     (["tune", "--repeats", "0"], "repeats"),
+    (["tune", "--select-seeds", "1", "--generations", "1"], "selection seeds"),
+    (["tune", "--algorithm", "ga", "--ga-mutation-scale", "-1", "--generations", "1"], "mutation scale"),
     (["tune", "--controller", "pid", "--bounds", "0", "1", "5", "2", "0", "1"], "bounds of Ki"),
-], ids=["drop", "delay", "algorithm", "repeats", "bounds"])
+], ids=["drop", "delay", "algorithm", "repeats", "select-seeds", "ga-mutation-scale", "bounds"])
 def test_cli_bad_input_is_a_clear_error(argv, msg, capsys):
     assert ncs(argv) == 2
     err = capsys.readouterr().err

@@ -10,6 +10,7 @@ from ncs_tuner import DESolver, GASolver, TuningProblem, algorithm_name, make_so
 from ncs_tuner import strategies as st
 from ncs_tuner.checkpoint import CheckpointError
 from ncs_tuner.problem import as_bounds
+from ncs_tuner.ga import MUTATION_SCALES
 
 POP = np.array([[0.0, 0.0], [1.0, 2.0], [4.0, 8.0], [10.0, 20.0], [3.0, 1.0]])
 R = np.array([[1, 2, 3], [2, 3, 4], [3, 4, 0], [4, 0, 1], [0, 1, 2]])  # r0, r1, r2 per target
@@ -147,11 +148,16 @@ def test_ga_blend_crossover_stays_in_the_widened_parent_interval():
 
 
 def test_ga_population_mutation_follows_the_population_spread():
-    s = _hand_built_ga()
+    s = _hand_built_ga(mutation_scale=1.0)
     pm = np.repeat(np.array([[5.0, 5.0, 0.5]]), 20000, 0)
     d = s._mutate(pm) - pm
-    # per component: the population's std (0.707, 1.658, 0.0707), floored at 1e-3 of the range
+    # per component: the population's std (0.707, 1.658, 0.0707), floored at 1e-3 of the range;
+    # tolerance: 3 % is about 4 standard errors of a standard deviation estimated from 20,000 draws
     np.testing.assert_allclose(d.std(axis=0), s.pop.std(axis=0), rtol=0.03)
+    s = _hand_built_ga()                                              # default: twice the spread
+    assert s.mutation_scale == MUTATION_SCALES["population"] == 2.0
+    d = s._mutate(pm) - pm                                            # components 0 and 2 stay 3.5
+    np.testing.assert_allclose(d.std(axis=0)[[0, 2]], 2.0 * s.pop.std(axis=0)[[0, 2]], rtol=0.03)  # sd off bounds
     g = _hand_built_ga(mutation="gaussian", mutation_scale=0.1)
     g.gen, g.generations = 50, 100                                    # half-way: half of 0.1 of the range
     d = g._mutate(pm) - pm

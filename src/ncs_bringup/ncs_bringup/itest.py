@@ -61,6 +61,8 @@ def episode(out: Path) -> dict:
         except Exception as exc:
             res["block_refused"] = str(exc)
     res["exit_codes"] = s.launcher.exit_codes
+    # the log of a node that did not stop cleanly ends with its Python stack (launcher.shutdown)
+    res["logs"] = {p.name: p.tail(40) for p in s.launcher.procs if p.popen.returncode != 0}
     # replay: the recording re-published on its own clock, heard by a fresh subscriber
     res["replayed"] = _replay_heard(r1["path"])
     sc1, sc2 = score(r1["path"]), score(r2["path"])

@@ -11,6 +11,7 @@ import json
 import os
 import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -144,8 +145,26 @@ def make_executor(events: bool = False, name: str = ""):
     return SingleThreadedExecutor()
 
 
+#: Set by SIGTERM. The handler also raises KeyboardInterrupt to leave a blocking wait at once,
+#: but an exception raised while a ``__del__`` runs (rclpy's ``Future.__del__`` during garbage
+#: collection, seen in a recorder) is printed and dropped by Python, so the spin loop checks this
+#: flag too and stops at its next wake-up (at most 0.2 s later).
+_STOP = threading.Event()
+
+
 def _interrupt(*_a) -> None:
-    raise KeyboardInterrupt  # leaves rclpy.spin through the clean-stop path
+    _STOP.set()
+    raise KeyboardInterrupt  # leaves the spin loop through the clean-stop path
+
+
+def _spin(node, executor) -> None:
+    """``rclpy.spin`` that also ends when SIGTERM has set :data:`_STOP`."""
+    executor.add_node(node)
+    try:
+        while executor.context.ok() and not _STOP.is_set():
+            executor.spin_once(timeout_sec=0.2)
+    finally:
+        executor.remove_node(node)
 
 
 def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
@@ -169,12 +188,12 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
             import cProfile
             prof = cProfile.Profile()
             try:
-                prof.runcall(rclpy.spin, node, executor=executor)
+                prof.runcall(_spin, node, executor)
             finally:
                 Path(prof_dir).mkdir(parents=True, exist_ok=True)
                 prof.dump_stats(str(Path(prof_dir) / f"{node.get_name()}.prof"))
         else:
-            rclpy.spin(node, executor=executor)
+            _spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # a node that fails says why, on stderr, and exits non-zero

@@ -2,7 +2,7 @@
 
 It tunes a PI^lambda D^mu controller for the paper's plant P1 over the paper's network with
 DE/rand/1 at the paper's budget (20 members, 200 generations, 10 episodes per evaluation), then
-re-evaluates the winner on 100 fresh seeds and plots it.
+re-evaluates the winner on 500 fresh seeds (chosen among the final population on 100) and plots it.
 """
 from __future__ import annotations
 

@@ -12,9 +12,9 @@ import numpy as np
 from ncs_engine import simulate
 from ncs_engine.cli_common import add_loop_args, loop_from_args
 
-from .ga import CROSSOVERS, MUTATIONS, RESTART
+from .ga import CROSSOVERS, MUTATION_SCALES, MUTATIONS, RESTART
 from .problem import REEVAL, TuningProblem
-from .tune import ALGORITHMS, algorithm_name, progress_printer, tune
+from .tune import ALGORITHMS, REEVAL_SEEDS, SELECT_SEEDS, algorithm_name, progress_printer, tune
 
 
 def add_ga_args(p) -> None:
@@ -24,13 +24,18 @@ def add_ga_args(p) -> None:
     p.add_argument("--ga-mutation", choices=MUTATIONS, default=MUTATIONS[0],
                    help="GA mutation: Gaussian scaled by the population's spread (default) or by 0.1 of the "
                         "range, shrinking (MATLAB's mutationgaussian)")
+    p.add_argument("--ga-mutation-scale", type=float, default=None, metavar="SCALE",
+                   help="GA mutation step: a multiple of the population's spread for 'population' (default "
+                        f"{MUTATION_SCALES['population']:g}), a fraction of the range for 'gaussian' (default "
+                        f"{MUTATION_SCALES['gaussian']:g})")
     p.add_argument("--ga-restart", type=float, default=RESTART, metavar="FRACTION",
                    help=f"GA restart when every parameter's spread is below this fraction of its range "
                         f"(default {RESTART:g}; 0: never; docs/tuning.md)")
 
 
 def ga_options(a: argparse.Namespace) -> dict:
-    return {"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation, "ga_restart": a.ga_restart}
+    return {"ga_crossover": a.ga_crossover, "ga_mutation": a.ga_mutation, "ga_mutation_scale": a.ga_mutation_scale,
+            "ga_restart": a.ga_restart}
 
 
 def add_tune_args(p: argparse.ArgumentParser) -> None:
@@ -50,7 +55,10 @@ def add_tune_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bounds", type=float, nargs="+", metavar="LO HI",
                    help="low/high pairs for Kp Ki Kd [lambda mu] (default: gains 0 100, orders 0 2)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--reeval-seeds", type=int, default=100, help="fresh seeds for the final re-evaluation")
+    g.add_argument("--reeval-seeds", type=int, default=REEVAL_SEEDS,
+                   help=f"fresh seeds on which the chosen controller is reported (default {REEVAL_SEEDS})")
+    g.add_argument("--select-seeds", type=int, default=SELECT_SEEDS,
+                   help=f"seeds on which the final candidates are compared to choose it (default {SELECT_SEEDS})")
     g.add_argument("--out", default="out/tune", help="folder: result.json, response.png, convergence.png, checkpoint")
     g.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
 
@@ -76,7 +84,7 @@ def cmd_tune(a: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     rep = tune(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR, seed=a.seed,
                callback=progress_printer(every=max(1, a.generations // 20)), checkpoint=None if name == "scipy" else ck,
-               reeval_seeds=a.reeval_seeds,
+               reeval_seeds=a.reeval_seeds, select_seeds=a.select_seeds,
                **(ga_options(a) if name == "GA" else {}))
     wall = time.perf_counter() - t0
     mu, lo, hi = rep.J()

@@ -12,8 +12,8 @@ Operators (``crossover``, ``mutation``):
   uniform on the parents' interval widened by ``alpha`` (0.5) of its length on each side, clipped
   to the bounds. ``"scattered"``: each component from one parent or the other (MATLAB's default).
 - ``"population"`` mutation (default): Gaussian, with each component's standard deviation the
-  population's current spread of that component (times ``mutation_scale``, default 1), made
-  feasible by bounce-back. ``"gaussian"``: a standard deviation of ``mutation_scale`` (0.1) of each
+  population's current spread of that component times ``mutation_scale`` (default 2, so that a
+  mutant looks beyond the hull the crossover children fill), made feasible by bounce-back. ``"gaussian"``: a standard deviation of ``mutation_scale`` (0.1) of each
   parameter's range, shrinking linearly to 0 at the last generation (MATLAB's ``mutationgaussian``
   with scale 0.1 and shrink 1).
 
@@ -57,6 +57,9 @@ from .strategies import bounce_back
 #: fraction of each parameter's range; docs/tuning.md, "Restarts"): one place for every caller.
 CROSSOVERS = ("blend", "scattered")
 MUTATIONS = ("population", "gaussian")
+#: Each mutation's default scale: ``"population"``, a multiple of the population's spread;
+#: ``"gaussian"``, a fraction of each parameter's range (MATLAB's 0.1)
+MUTATION_SCALES = {"population": 2.0, "gaussian": 0.1}
 RESTART = 0.01
 
 
@@ -76,8 +79,8 @@ class GASolver(Solver):
         if mutation not in self.MUTATIONS:
             raise v.NCSValueError("GA mutation", " or ".join(map(repr, self.MUTATIONS)), mutation)
         self.crossover, self.mutation = crossover, mutation
-        default_scale = 1.0 if mutation == "population" else 0.1
-        self.mutation_scale = v.positive("mutation scale", default_scale if mutation_scale is None else mutation_scale)
+        self.mutation_scale = v.positive("mutation scale",
+                                         MUTATION_SCALES[mutation] if mutation_scale is None else mutation_scale)
         self.alpha = v.real("blend alpha", alpha, lo=0.0)
         self.mutation_floor = v.real("mutation floor", mutation_floor, lo=0.0, hi=1.0)
         self.restart = v.real("restart threshold", restart, lo=0.0, hi=1.0)

@@ -25,9 +25,9 @@ from ncs_engine import LoopSpec, simulate
 from ncs_netem import NetworkSpec
 from ncs_plant import TransferFunction
 
-from .ga import CROSSOVERS, MUTATIONS, RESTART
+from .ga import CROSSOVERS, MUTATION_SCALES, MUTATIONS, RESTART
 from .problem import LUMPED_CHECK, REEVAL, TuningProblem
-from .tune import TuneReport, progress_printer, tune
+from .tune import REEVAL_SEEDS, SELECT_SEEDS, TuneReport, progress_printer, tune
 
 DE_NAMES = ("DE/rand/1", "DE/local-to-best/1", "DE/best/1 with jitter", "DE/rand/1 with per-vector-dither",
             "DE/rand/1 with per-generation-dither")
@@ -44,18 +44,21 @@ class Budget:
     pop_size: int = 20
     generations: int = 200
     repeats: int = 10
-    reeval_seeds: int = 100
+    reeval_seeds: int = REEVAL_SEEDS   # report seeds of each run
+    select_seeds: int = SELECT_SEEDS   # seeds on which the final candidates are compared
     ga_crossover: str = CROSSOVERS[0]  # the GA's operators (ncs_tuner.ga): "scattered" and "gaussian"
     ga_mutation: str = MUTATIONS[0]    # are MATLAB's unconstrained defaults
+    ga_mutation_scale: float | None = None  # None: the mutation's own default (ga.MUTATION_SCALES)
     ga_restart: float = RESTART        # the GA's restart threshold (0: none)
 
     def ga_options(self) -> dict:
         """The GA's keyword arguments for :func:`ncs_tuner.tune`."""
-        return {"ga_crossover": self.ga_crossover, "ga_mutation": self.ga_mutation, "ga_restart": self.ga_restart}
+        return {"ga_crossover": self.ga_crossover, "ga_mutation": self.ga_mutation,
+                "ga_mutation_scale": self.ga_mutation_scale, "ga_restart": self.ga_restart}
 
     @classmethod
     def quick(cls, **kw) -> "Budget":
-        return cls(8, 4, 2, 8, **kw)
+        return cls(8, 4, 2, 8, 8, **kw)
 
 
 @dataclass(frozen=True)
@@ -122,7 +125,7 @@ def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = 
               file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     rep: TuneReport = tune(problem, run.algorithm, pop_size=budget.pop_size, generations=budget.generations,
-                           seed=seed, reeval_seeds=budget.reeval_seeds,
+                           seed=seed, reeval_seeds=budget.reeval_seeds, select_seeds=budget.select_seeds,
                            **(budget.ga_options() if run.algorithm == "GA" else {}),
                            checkpoint=None if run.algorithm == "scipy" else out / "checkpoints" / f"{run.key}.ckpt",
                            callback=progress_printer(every=max(1, budget.generations // 4)) if verbose else None)
@@ -231,9 +234,11 @@ def seed_spread(out: str | Path, only: list[str], seeds: int = 5, quick: bool = 
     rows = []
     lines = ["# Seed spread", "", f"Each run repeated with run seeds 0-{seeds - 1} (seed 0 is the study's run); "
              f"budget: population {budget.pop_size}, {budget.generations} generations, {budget.repeats} "
-             f"repeats; GA operators {budget.ga_crossover} crossover, {budget.ga_mutation} mutation, "
+             f"repeats; GA operators {budget.ga_crossover} crossover, {budget.ga_mutation} mutation (scale "
+             f"{MUTATION_SCALES[budget.ga_mutation] if budget.ga_mutation_scale is None else budget.ga_mutation_scale:g}), "
              f"restart threshold {budget.ga_restart:g}; "
-             f"J re-evaluated on {budget.reeval_seeds} fresh seeds. Wall time {wall:.1f} s.", "",
+             f"J re-evaluated on {budget.reeval_seeds} fresh seeds (chosen on {budget.select_seeds}). "
+             f"Wall time {wall:.1f} s.", "",
              "| run | paper J_min | tolerance | J re-evaluated per seed | within | median |", "|---|---|---|---|---|---|"]
     for r in runs:
         recs = [x for x in records if x["key"] == r.key]
@@ -371,7 +376,7 @@ def write_report(out: Path, records: list[dict], claims: list[dict], budget: Bud
     lines = ["# Paper study: Tables 1-5 re-tuned", "",
              f"Budget per run: population {budget.pop_size}, {budget.generations} generations, "
              f"{budget.repeats} episodes per evaluation (common random numbers per generation); the controller is chosen "
-             f"among every distinct member of the final population on {budget.reeval_seeds} selection seeds and "
+             f"among every distinct member of the final population on {budget.select_seeds} selection seeds and "
              f"reported (with its runners-up) on {budget.reeval_seeds} further fresh seeds. Wall time {wall:.1f} s "
              f"(finished runs are reused when a study resumes).", "",
              "`J search` is the lowest noisy mean J the search saw (what the paper reports as J_min, biased "

@@ -19,6 +19,12 @@ from .solver import Solver, TuneResult
 from .strategies import STRATEGIES
 
 ALGORITHMS = tuple(STRATEGIES) + ("GA", "scipy")
+#: Fresh seeds on which a tuned controller is reported, and seeds on which the final candidates
+#: are compared to choose it (docs/tuning.md, "Honest reporting"): 500 report seeds put the
+#: 95 % CI of a P1 row at about +-0.14 % of J (100 gave +-0.3 %, as wide as the margins by which
+#: rows are judged against the paper); the choice compares candidates on common seeds, so 100 do.
+REEVAL_SEEDS = 500
+SELECT_SEEDS = 100
 
 _ALIASES = {
     "de/rand/1": "DE/rand/1", "rand1": "DE/rand/1",
@@ -113,13 +119,14 @@ def make_solver(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_siz
                 generations: int = 200, F: float = 0.85, CR: float = 0.5, seed: int = 0,
                 callback=None, checkpoint: str | Path | None = None, elite: int = 2,
                 crossover_fraction: float = 0.8, ga_crossover: str = CROSSOVERS[0],
-                ga_mutation: str = MUTATIONS[0], ga_restart: float = RESTART) -> Solver:
+                ga_mutation: str = MUTATIONS[0], ga_mutation_scale: float | None = None,
+                ga_restart: float = RESTART) -> Solver:
     name = algorithm_name(algorithm)
     common = dict(pop_size=pop_size, generations=generations, rng=np.random.default_rng(seed),
                   callback=callback, checkpoint=checkpoint)
     if name == "GA":
         return GASolver(problem, elite=elite, crossover_fraction=crossover_fraction, crossover=ga_crossover,
-                        mutation=ga_mutation, restart=ga_restart, **common)
+                        mutation=ga_mutation, mutation_scale=ga_mutation_scale, restart=ga_restart, **common)
     if name == "scipy":
         raise v.NCSValueError("algorithm", "a solver of this package (use scipy_baseline for 'scipy')", name)
     return DESolver(problem, name, F=F, CR=CR, **common)
@@ -127,7 +134,7 @@ def make_solver(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_siz
 
 def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int = 20, generations: int = 200,
          F: float = 0.85, CR: float = 0.5, seed: int = 0, callback=None, checkpoint: str | Path | None = None,
-         reeval_seeds: int = 100, select_seeds: int | None = None, runners_up: int = 4, **kw) -> TuneReport:
+         reeval_seeds: int = REEVAL_SEEDS, select_seeds: int = SELECT_SEEDS, runners_up: int = 4, **kw) -> TuneReport:
     """Tune a controller, choose among the final candidates, report the choice on fresh seeds.
 
     Parameters
@@ -142,10 +149,11 @@ def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int 
     checkpoint : path, optional
         Written atomically after every generation; an existing one is resumed.
     reeval_seeds : int
-        Fresh seeds on which the chosen controller (and ``runners_up`` others) is reported.
-    select_seeds : int, optional
-        Seeds (a third set, default ``reeval_seeds``) on which every distinct member of the final
-        population is evaluated to choose the controller.
+        Fresh seeds on which the chosen controller (and ``runners_up`` others) is reported
+        (default :data:`REEVAL_SEEDS`).
+    select_seeds : int
+        Seeds (a third set, default :data:`SELECT_SEEDS`) on which every distinct member of the
+        final population is evaluated to choose the controller.
 
     Notes
     -----
@@ -156,7 +164,7 @@ def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int 
     neither the search nor the choice, so it is not biased low by either.
     """
     v.integer("reeval seeds", reeval_seeds, lo=2)
-    select_seeds = v.integer("selection seeds", reeval_seeds if select_seeds is None else select_seeds, lo=2)
+    select_seeds = v.integer("selection seeds", select_seeds, lo=2)
     name = algorithm_name(algorithm)
     if name == "scipy":
         res = scipy_baseline(problem, pop_size=pop_size, generations=generations, F=F, CR=CR, seed=seed,
