@@ -13,9 +13,10 @@ Operators (``crossover``, ``mutation``):
   to the bounds. ``"scattered"``: each component from one parent or the other (MATLAB's default).
 - ``"population"`` mutation (default): Gaussian, with each component's standard deviation the
   population's current spread of that component times ``mutation_scale`` (default 2, so that a
-  mutant looks beyond the hull the crossover children fill), made feasible by bounce-back. ``"gaussian"``: a standard deviation of ``mutation_scale`` (0.1) of each
-  parameter's range, shrinking linearly to 0 at the last generation (MATLAB's ``mutationgaussian``
-  with scale 0.1 and shrink 1).
+  mutant looks beyond the hull the crossover children fill; docs/tuning.md, "The mutation
+  step"), made feasible by bounce-back. ``"gaussian"``: a standard deviation of
+  ``mutation_scale`` (0.1) of each parameter's range, shrinking linearly to 0 at the last
+  generation (MATLAB's ``mutationgaussian`` with scale 0.1 and shrink 1).
 
 Restarts (``restart``, default 0.01): when every parameter's spread across the population has
 fallen below that fraction of its range, the population has converged and further generations
@@ -23,8 +24,10 @@ only refine one basin; the next generation then keeps the elites and replaces th
 half by uniform draws over the bounds and half by the best member plus Gaussian noise of 0.1 of
 each range (a cataclysmic restart in the manner of CHC, Eshelman 1991), at the cost of one
 ordinary generation. No restart in the last tenth of the generations; ``restart=0`` turns them
-off. With 20 members on the paper's bounds it makes a run that misses the paper's tolerance
-rarer (over 20 run seeds: P1/FOPID 6 to 3, P2/FOPID 11 to 7; docs/tuning.md, "Restarts").
+off. With the default mutation (scale 2) the population keeps its spread and restarts do not
+fire (none did in 40 runs on the paper's tables); with ``mutation_scale=1`` they make a run that
+misses the paper's tolerance rarer (over 20 run seeds: P1/FOPID 6 to 3, P2/FOPID 11 to 6;
+docs/tuning.md, "Restarts").
 
 How this relates to MATLAB's ``ga`` (which the paper used): rank scaling, stochastic uniform
 selection, elite count and crossover fraction are MATLAB's defaults; ``crossover="scattered",
