@@ -3,6 +3,11 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -129,3 +134,53 @@ def test_cli_bad_input_is_a_clear_error(argv, msg, capsys):
     assert ncs(argv) == 2
     err = capsys.readouterr().err
     assert msg in err and "expected" in err
+
+
+def _children(pid: int) -> set[int]:
+    kids: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids |= {int(k) for k in (task / "children").read_text().split()}
+        except OSError:
+            pass
+    return kids
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_killed_study_leaves_no_worker_running(tmp_path):
+    """SIGKILL the study process while its runs are in worker processes: the workers stop too
+    (a run that outlived its study would keep a core busy and go on writing into its folder)."""
+    code = "from ncs_engine.cli import main; raise SystemExit(main())"
+    p = subprocess.Popen([sys.executable, "-c", code, "study", "spread", "--only", "t3_ga", "--seeds", "4",
+                          "--out", str(tmp_path / "spread")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        workers: set[int] = set()
+        t_end = time.monotonic() + 60
+        while len(workers) < 2 and time.monotonic() < t_end and p.poll() is None:
+            workers = {k for k in _children(p.pid) if b"spawn_main" in _cmdline(k)}
+            time.sleep(0.2)
+        assert len(workers) >= 2, "the study did not start its two workers"
+        time.sleep(2.0)  # past the workers' initialiser
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        t_end = time.monotonic() + 20
+        while any(_alive(w) for w in workers) and time.monotonic() < t_end:
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers)
+    finally:
+        if p.poll() is None:
+            p.kill()

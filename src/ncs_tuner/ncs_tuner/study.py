@@ -154,9 +154,27 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int | None = None) -> None:
     import numba
     numba.set_num_threads(1)
+    _die_with_parent(os.getppid() if parent is None else parent)
+
+
+def _die_with_parent(parent: int) -> None:
+    """On Linux, ask the kernel to send this worker SIGTERM when the study process dies, so that a
+    study killed with SIGTERM or SIGKILL leaves no orphaned run behind (a worker's finished
+    records are written atomically, so a resumed study reuses them and redoes the rest)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl: the worker then ends when it next hears the pool
+        return
+    if os.getppid() != parent:  # the study died before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def _cost_estimate(run: Run) -> float:
@@ -178,7 +196,7 @@ def _execute_all(tasks: list[tuple], jobs: int) -> list[dict]:
         return [execute(*t) for t in tasks]
     # spawn, not fork: numba's threading layer is not fork-safe
     with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init) as pool:
+                             initializer=_worker_init, initargs=(os.getpid(),)) as pool:
         order = sorted(range(len(tasks)), key=lambda i: -_cost_estimate(tasks[i][0]))
         futures = {i: pool.submit(execute, *tasks[i]) for i in order}
         return [futures[i].result() for i in range(len(tasks))]
