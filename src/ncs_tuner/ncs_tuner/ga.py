@@ -66,6 +66,11 @@ MUTATION_SCALES = {"population": 2.0, "gaussian": 0.1}
 RESTART = 0.01
 
 
+def resolve_mutation_scale(mutation: str, scale: float | None = None) -> float:
+    """The mutation step in use: ``scale``, or the mutation's default (:data:`MUTATION_SCALES`)."""
+    return MUTATION_SCALES[mutation] if scale is None else scale
+
+
 class GASolver(Solver):
     algorithm = "GA"
     min_pop = 3
@@ -82,8 +87,7 @@ class GASolver(Solver):
         if mutation not in self.MUTATIONS:
             raise v.NCSValueError("GA mutation", " or ".join(map(repr, self.MUTATIONS)), mutation)
         self.crossover, self.mutation = crossover, mutation
-        self.mutation_scale = v.positive("mutation scale",
-                                         MUTATION_SCALES[mutation] if mutation_scale is None else mutation_scale)
+        self.mutation_scale = v.positive("mutation scale", resolve_mutation_scale(mutation, mutation_scale))
         self.alpha = v.real("blend alpha", alpha, lo=0.0)
         self.mutation_floor = v.real("mutation floor", mutation_floor, lo=0.0, hi=1.0)
         self.restart = v.real("restart threshold", restart, lo=0.0, hi=1.0)

@@ -25,7 +25,7 @@ from ncs_engine import LoopSpec, simulate
 from ncs_netem import NetworkSpec
 from ncs_plant import TransferFunction
 
-from .ga import CROSSOVERS, MUTATION_SCALES, MUTATIONS, RESTART
+from .ga import CROSSOVERS, MUTATIONS, RESTART, resolve_mutation_scale
 from .problem import LUMPED_CHECK, REEVAL, TuningProblem
 from .tune import REEVAL_SEEDS, SELECT_SEEDS, TuneReport, progress_printer, tune
 
@@ -58,7 +58,7 @@ class Budget:
 
     @classmethod
     def quick(cls, **kw) -> "Budget":
-        return cls(8, 4, 2, 8, 8, **kw)
+        return cls(pop_size=8, generations=4, repeats=2, reeval_seeds=8, select_seeds=8, **kw)
 
 
 @dataclass(frozen=True)
@@ -154,10 +154,10 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _worker_init(parent: int | None = None) -> None:
+def _worker_init(parent: int) -> None:
     import numba
     numba.set_num_threads(1)
-    _die_with_parent(os.getppid() if parent is None else parent)
+    _die_with_parent(parent)
 
 
 def _die_with_parent(parent: int) -> None:
@@ -253,7 +253,7 @@ def seed_spread(out: str | Path, only: list[str], seeds: int = 5, quick: bool = 
     lines = ["# Seed spread", "", f"Each run repeated with run seeds 0-{seeds - 1} (seed 0 is the study's run); "
              f"budget: population {budget.pop_size}, {budget.generations} generations, {budget.repeats} "
              f"repeats; GA operators {budget.ga_crossover} crossover, {budget.ga_mutation} mutation (scale "
-             f"{MUTATION_SCALES[budget.ga_mutation] if budget.ga_mutation_scale is None else budget.ga_mutation_scale:g}), "
+             f"{resolve_mutation_scale(budget.ga_mutation, budget.ga_mutation_scale):g}), "
              f"restart threshold {budget.ga_restart:g}; "
              f"J re-evaluated on {budget.reeval_seeds} fresh seeds (chosen on {budget.select_seeds}). "
              f"Wall time {wall:.1f} s.", "",
