@@ -57,7 +57,9 @@ def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "", wait_subscr
     """Re-publish every message of a recording in log-time order; returns the count published.
 
     Publishers are created first; publishing starts once each has a subscriber or after
-    ``wait_subscribers`` seconds (DDS discovery), so a listener started beforehand hears everything.
+    ``wait_subscribers`` seconds (DDS discovery), and the node stays until its subscribers have
+    acknowledged every message (or a few seconds pass), so a listener started beforehand hears
+    everything.
     """
     import rclpy
     from mcap.reader import make_reader
@@ -93,6 +95,11 @@ def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "", wait_subscr
                         time.sleep(min(0.01, due - time.monotonic()))
                 pubs[channel.id].publish(message.data)
                 n += 1
+        # a reliable writer drops what is still in its history when it is destroyed: at full
+        # speed the last samples may not have reached a listener yet (seen: 292 of 300 heard)
+        from rclpy.duration import Duration
+        for p in pubs.values():
+            p.wait_for_all_acked(Duration(seconds=wait_subscribers + 2.0))
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
