@@ -38,7 +38,7 @@ def rate(fn, n, repeat):
     return n / best
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=False)  # not cached: numba's cache would not see a change in ncs_netem
 def _schedules(n, K, m, h, thr, q, tr):
     keys = np.empty(K, np.int64)
     order = np.empty(K, np.int64)

@@ -6,7 +6,7 @@ import pytest
 
 from ncs_core.errors import NCSValueError
 from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, TruncNormal, Uniform, delay, schedule
-from ncs_netem.channel import KEY_ONE, PathArrays, packet_arrivals
+from ncs_netem.channel import COUNT_FIELDS, KEY_BITS, KEY_ONE, PathArrays, packet_arrivals, receiver_events
 from ncs_netem.rng import STREAM_SC, next_u64, seed_state
 
 K, M, H = 4000, 10, 0.001
@@ -104,6 +104,53 @@ def test_trace_replay(tmp_path):
     assert lost.sum() == K // 4
     vals = np.round(d[~lost], 9)
     assert set(vals) == {0.01, 0.02, 0.03}
+
+
+def receiver_by_the_rules(keys, n_ticks, tso, exclusive):
+    """The receiver as the model states it, packet by packet: arrivals in order of (arrival time,
+    stamp); with TSO a packet older than the held one is discarded; the held value after each tick.
+    Returns the hold changes (tick, stamp) and the counts, in :data:`COUNT_FIELDS` order."""
+    lost = [q for q, k in enumerate(keys) if k < 0]
+    tick = {q: (k >> KEY_BITS) + 1 if exclusive else -(-k >> KEY_BITS)
+            for q, k in enumerate(keys) if k >= 0}
+    late = [q for q, t in tick.items() if t >= n_ticks]
+    arriving = sorted((int(keys[q]), q) for q, t in tick.items() if t < n_ticks)
+    held, changes, delivered, discarded = -1, [], 0, 0
+    for _, q in arriving:
+        if tso and q < held:
+            discarded += 1
+            continue
+        delivered += 1
+        before = changes[-1][1] if changes else -1
+        if changes and changes[-1][0] == tick[q]:
+            changes.pop()  # a later arrival in the same tick: the tick ends holding it
+            before = changes[-1][1] if changes else -1
+        if q != before:
+            changes.append((tick[q], q))
+        held = q
+    return changes, [len(keys), len(lost), discarded, delivered, len(late)]
+
+
+@pytest.mark.parametrize("tso", [True, False], ids=["tso", "no-tso"])
+@pytest.mark.parametrize("exclusive", [True, False], ids=["exclusive", "inclusive"])
+def test_receiver_events_follow_the_buffer_rules(tso, exclusive):
+    """The compiled receiver scan against :func:`receiver_by_the_rules`, exactly, on random
+    schedules with losses, reordering, equal arrival times and packets still in flight at the end."""
+    rng = np.random.default_rng(7)
+    n, m = 300, 10
+    n_ticks = n * m
+    for trial in range(200):
+        delay_ticks = rng.choice([1, 5, 40, 150])
+        keys = np.arange(n, dtype=np.int64) * m * KEY_ONE + rng.integers(0, delay_ticks * KEY_ONE, n)
+        if trial % 3 == 0:  # equal arrival times and whole-tick keys (the tick-boundary rule)
+            keys = (keys >> KEY_BITS) << KEY_BITS
+        keys[rng.random(n) < rng.choice([0.0, 0.1, 0.5])] = -1
+        ev_tick, ev_q = np.empty(n + 1, np.int64), np.empty(n + 1, np.int64)
+        counts, order = np.zeros(5, np.int64), np.empty(n, np.int64)
+        ne = receiver_events(keys, n, n_ticks, tso, exclusive, ev_tick, ev_q, counts, order)
+        changes, want = receiver_by_the_rules(keys, n_ticks, tso, exclusive)
+        assert list(zip(ev_tick[:ne].tolist(), ev_q[:ne].tolist())) == changes, trial
+        assert dict(zip(COUNT_FIELDS, counts.tolist())) == dict(zip(COUNT_FIELDS, want)), trial
 
 
 def test_same_seed_same_schedule_other_seed_differs():

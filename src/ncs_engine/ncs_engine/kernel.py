@@ -34,6 +34,11 @@ from numba import njit, prange
 
 from ncs_netem.channel import packet_arrivals, receiver_events
 
+#: Digest of the compiled callees' sources (:mod:`ncs_core.compiled`): renewed by
+#: ``scripts/restamp_compiled.py`` whenever they change, so that numba's cache of this file is not
+#: reused with their old code.
+CALLEES_SHA256 = "0687ef9784591705b196901cebcad81a75949432a21d2cdeaa95c9ea33beb170"
+
 BIG = np.int64(1) << np.int64(62)
 #: The closed-form ITAE of a period is used when |e| at its first tick exceeds SAFE x the bound on
 #: how far the output moves in it (the margin covers the rounding of the bound itself; an error
@@ -265,9 +270,9 @@ def _periods_small(K, m, h, Ts, r, y_bound, Dp, two, sp, W0ab, W1ab, CYab, CYoff
                 if two:
                     yi += CP[i, 1] * x1
                 a_itae[i] += ((tf0 + idx[i]) * h) * abs(r - yi)
-        n0 = pm_0 * x0 + sab_0 * vp + offtab[off, 4] * dv
-        x1 = pm_1 * x1 + sab_1 * vp + offtab[off, 5] * dv
-        x0 = n0
+        if two:
+            x1 = pm_1 * x1 + sab_1 * vp + offtab[off, 5] * dv
+        x0 = pm_0 * x0 + sab_0 * vp + offtab[off, 4] * dv
     return -1.0, ua, dist_on, x0, x1, s_isco, s_itae_lin
 
 

@@ -40,6 +40,11 @@ from ncs_core.errors import NCSConfigError
 from . import delay as dl
 from .rng import STREAM_CA, STREAM_SC, TWO32, next_u64, seed_state
 
+#: Digest of the compiled callees' sources (:mod:`ncs_core.compiled`): renewed by
+#: ``scripts/restamp_compiled.py`` whenever they change, so that numba's cache of this file is not
+#: reused with their old code.
+CALLEES_SHA256 = "39ac49183261f7a72c38949f83e2d09dae8e10069bfd21ee2bb31a6794dc0fb7"
+
 U64 = np.uint64
 #: Index of each counter in a counts vector.
 COUNT_FIELDS = ("sent", "dropped", "discarded", "delivered", "in_flight")
@@ -234,28 +239,34 @@ def receiver_events(keys, n_packets, n_ticks, tso, exclusive, ev_tick, ev_q, cou
     ne = 0
     if tso:
         # Scan from the newest packet back. Packet q is accepted iff it arrives strictly before
-        # every newer packet; it changes the held value at its tick iff no newer packet lands at
-        # or before that tick. (Written without branches: the outcomes are random.)
-        min_key = big
-        min_tick = big
-        # arrival tick as one shift: floor(key) + 1 = (key + 2**20) >> 20 (also for a lost
-        # packet's key -1, giving 0), ceil(key) = (key + 2**20 - 1) >> 20
+        # every newer packet that arrives within the horizon; it changes the held value at its
+        # tick iff no such newer packet lands at or before that tick. Written without branches
+        # (the outcomes are random) and with the fewest operations per packet: a lost packet's
+        # key is taken as ``big``, so that "valid" is one comparison (``key < late_key``, the
+        # first key whose tick is past the horizon) and the running minima, started just inside
+        # the horizon, are never lowered by an invalid packet; "accepted" then implies valid,
+        # and "changes the held value" implies accepted (a newer packet arriving no later has a
+        # tick at or before this one's).
+        # arrival tick as one shift: floor(key) + 1 = (key + 2**20) >> 20, ceil(key) =
+        # (key + 2**20 - 1) >> 20
         bias = np.int64(KEY_ONE) if exclusive else np.int64(KEY_ONE - 1)
+        late_key = (np.int64(n_ticks) << np.int64(KEY_BITS)) - bias
+        min_key = late_key - 1  # accepted: key <= min_key (equal keys: the older goes first)
+        min_tick = np.int64(n_ticks)
+        n_acc = 0
         for q in range(n_packets - 1, -1, -1):
-            kq = keys[q]
+            kr = keys[q]
+            lost = kr < 0
+            kq = big if lost else kr
             t = (kq + bias) >> KEY_BITS
-            lost = kq < 0
-            late = (~lost) & (t >= n_ticks)
-            valid = ~(lost | late)
-            disc = valid & (kq > min_key)
-            ev = valid & (~disc) & (t < min_tick)
             n_drop += lost
-            n_late += late
-            n_disc += disc
+            n_late += (kq >= late_key) & (~lost)
+            n_acc += kq <= min_key
+            min_key = min(min_key, kq)
             order[ne] = q
-            ne += ev
-            min_key = min(min_key, kq if valid else big)
-            min_tick = min(min_tick, t if valid else big)
+            ne += t < min_tick
+            min_tick = min(min_tick, t)
+        n_disc = n_packets - n_drop - n_late - n_acc
         for i in range(ne):  # newest first -> oldest first
             q = order[ne - 1 - i]
             ev_tick[i] = (keys[q] + bias) >> KEY_BITS
