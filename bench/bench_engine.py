@@ -2,11 +2,12 @@
 
     .venv/bin/python bench/bench_engine.py [--lanes 400] [--repeat 3]
 
-Prints episodes/s of the compiled kernel (1 thread = per core, and all threads; distinct seeds per
-lane, and a tuning generation's shape where 10 seeds are shared by 20 candidates), of the network
-schedule alone (the random draws and receiver events), of the reference loop (numpy over lanes,
-and one lane), the ratios between them, and the JIT compile time measured in a fresh process with
-an empty numba cache.
+Prints episodes/s on one thread (= per core) and on all threads, for the lock-step C kernel
+(:mod:`ncs_engine.lockstep`, where it applies) and the numba kernel measured side by side, with
+distinct seeds per lane and in a tuning generation's shape (10 seeds shared by 20 candidates);
+the network schedule alone (the numba schedule functions); the reference loop (numpy over lanes,
+and one lane) and the ratios; and the one-off costs in a fresh process: the numba kernel's JIT
+compilation with an empty numba cache, and the C kernel's build with an empty build cache.
 """
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ import time
 import numba
 import numpy as np
 
-from ncs_engine import LoopSpec, simulate
+from ncs_engine import LoopSpec, lockstep, simulate
+from ncs_engine import engine as eng
 from ncs_engine.reference import simulate_reference
 from ncs_netem import path_arrays
 from ncs_netem.channel import packet_arrivals, receiver_events
@@ -53,14 +55,27 @@ def _schedules(n, K, m, h, thr, q, tr):
     return acc
 
 
-def compile_time() -> float:
+def fresh_process_time(env_extra: dict, lockstep: bool) -> float:
+    """Seconds to import the engine and run one P1 episode batch in a new process (one-off costs)."""
     code = ("import time; t0=time.perf_counter(); from ncs_engine import LoopSpec, simulate; "
+            "from ncs_engine import engine as e; import functools; "
+            f"e.run_prepared = functools.partial(e.run_prepared, use_lockstep={lockstep}); "
             "simulate(LoopSpec.paper('P1'), [2.6, 1.3, 0.05], [0], full_metrics=False); "
             "print(time.perf_counter()-t0)")
     with tempfile.TemporaryDirectory() as d:
-        env = dict(os.environ, NUMBA_CACHE_DIR=d)
+        env = dict(os.environ, **{k: v.format(tmp=d) for k, v in env_extra.items()})
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
+
+
+RUN_PREPARED = eng.run_prepared
+
+
+def kernel_switch(use: bool):
+    """simulate() on the numba kernel only (False) or with the lock-step kernel where it applies."""
+    def run(*args, **kw):
+        return RUN_PREPARED(*args, **{**kw, "use_lockstep": use})
+    return run
 
 
 def main() -> None:
@@ -71,27 +86,34 @@ def main() -> None:
     loop = LoopSpec.paper("P1")
     L = a.lanes
     seeds = np.arange(L)
-    simulate(loop, PID, seeds[:16], full_metrics=False)  # warm (cache load)
+    has_c = lockstep.library() is not None
+    kernels = (("lock-step C", True), ("numba", False)) if has_c else (("numba", False),)
+    for _, use in kernels:  # warm both (build and cache load)
+        eng.run_prepared = kernel_switch(use)
+        simulate(loop, PID, seeds[:16], full_metrics=False)
+    eng.run_prepared = RUN_PREPARED
     threads = numba.get_num_threads()
-    rows = []
-    for name, x in (("PID", PID), ("FOPID", FOPID)):
-        for full in (False, True):
-            numba.set_num_threads(1)
-            r1 = rate(lambda: simulate(loop, x, seeds, full_metrics=full), L, a.repeat)
-            numba.set_num_threads(threads)
-            rn = rate(lambda: simulate(loop, x, seeds, full_metrics=full), L, a.repeat)
-            rows.append((name, full, r1, rn))
-    # a tuning generation's shape: 20 candidates x 10 repeats on common random numbers (lanes of
-    # one seed share its drawn schedule)
     rng = np.random.default_rng(0)
-    tune_rows = []
+    shapes = {}
     for name, x in (("PID", PID), ("FOPID", FOPID)):
         X = np.repeat(np.array(x)[None, :] * (1 + 0.05 * rng.standard_normal((20, len(x)))), 10, axis=0)
-        S = np.tile(np.arange(10), 20)
-        numba.set_num_threads(1)
-        r1 = rate(lambda: simulate(loop, X, S, full_metrics=False), 200, a.repeat)
-        numba.set_num_threads(threads)
-        tune_rows.append((name, r1))
+        shapes[name] = (x, X, np.tile(np.arange(10), 20))
+    rows = []
+    # kernels alternate within each row, so that both see the same state of the machine
+    for name, (x, X, S) in shapes.items():
+        for label, fn, n in (("J only", lambda x=x: simulate(loop, x, seeds, full_metrics=False), L),
+                             ("tuning shape", lambda X=X, S=S: simulate(loop, X, S, full_metrics=False), 200),
+                             ("all metrics", lambda x=x: simulate(loop, x, seeds, full_metrics=True), L)):
+            r = {}
+            for kname, use in kernels:
+                eng.run_prepared = kernel_switch(use)
+                numba.set_num_threads(1)
+                r1 = rate(fn, n, a.repeat)
+                numba.set_num_threads(threads)
+                rn = rate(fn, n, a.repeat)
+                r[kname] = (r1, rn)
+            eng.run_prepared = RUN_PREPARED
+            rows.append((name, label, r))
     sc, _ = path_arrays(loop.network)
     g = loop.grid
     _schedules(2, g.n_samples, g.m, g.h, sc.drop_threshold, sc.qtable, sc.trace)
@@ -101,21 +123,28 @@ def main() -> None:
     nref = 200
     r_ref_vec = rate(lambda: simulate_reference(loop, PID, np.arange(nref)), nref, 1)
     r_ref_one = rate(lambda: simulate_reference(loop, PID, [0]), 1, 1)
-    ct = compile_time()
+    t_numba = fresh_process_time({"NUMBA_CACHE_DIR": "{tmp}"}, False)
+    t_c = fresh_process_time({"NCS_LOCKSTEP_CACHE": "{tmp}"}, True) if has_c else float("nan")
     print(f"P1 over the paper's network, T = {g.T} s, h = {g.h * 1e3:g} ms ({g.n_ticks} plant ticks), "
-          f"batches of {L} lanes, {threads} threads available")
-    print(f"{'controller':10s} {'metrics':8s} {'1 thread ep/s':>14s} {'all threads':>12s}")
-    for name, full, r1, rn in rows:
-        print(f"{name:10s} {'all' if full else 'J only':8s} {r1:14.0f} {rn:12.0f}")
-    for name, r1 in tune_rows:
-        print(f"{name:10s} tuning generation (20 candidates x 10 shared seeds), J only: {r1:.0f} ep/s on 1 thread")
-    pid1 = rows[0][2]
-    print(f"network schedule alone (2 paths, draws + TSO events): {r_sched:.0f} ep/s on 1 thread "
-          f"= {1e6 / r_sched:.1f} us of the {1e6 / pid1:.1f} us per episode")
+          f"batches of {L} lanes (tuning shape: 200), {threads} threads available")
+    if not has_c:
+        print("lock-step C kernel: not available here (no C compiler, no AVX2, or NCS_LOCKSTEP=0)")
+    print(f"{'controller':10s} {'batch':13s} " + " ".join(f"{k + ' 1 thread':>20s} {'all':>8s}" for k, _ in kernels)
+          + ("   C / numba (1 thread)" if has_c else ""))
+    for name, label, r in rows:
+        line = f"{name:10s} {label:13s} " + " ".join(f"{r[k][0]:20.0f} {r[k][1]:8.0f}" for k, _ in kernels)
+        if has_c:
+            line += f"   {r['lock-step C'][0] / r['numba'][0]:.2f}x"
+        print(line)
+    pid1 = rows[0][2]["numba"][0]
+    print(f"numba network schedule alone (2 paths, draws + TSO events): {r_sched:.0f} ep/s on 1 thread "
+          f"= {1e6 / r_sched:.1f} us of the numba kernel's {1e6 / pid1:.1f} us per episode")
     print(f"reference loop, numpy over {nref} lanes: {r_ref_vec:.2f} ep/s; one lane: {r_ref_one:.3f} ep/s")
-    print(f"ratio kernel(1 thread, PID, J only) / reference(numpy, {nref} lanes): {pid1 / r_ref_vec:.0f}x")
-    print(f"ratio kernel(1 thread, PID, J only) / reference(one lane): {pid1 / r_ref_one:.0f}x")
-    print(f"JIT compile + first call in a fresh process (empty cache): {ct:.1f} s")
+    best = rows[0][2][kernels[0][0]][0]
+    print(f"ratio {kernels[0][0]} (1 thread, PID, J only) / reference(numpy, {nref} lanes): {best / r_ref_vec:.0f}x")
+    print(f"ratio {kernels[0][0]} (1 thread, PID, J only) / reference(one lane): {best / r_ref_one:.0f}x")
+    print(f"one-off, fresh process: numba kernel JIT compilation + first call {t_numba:.1f} s; "
+          f"C kernel build + first call {t_c:.1f} s")
 
 
 if __name__ == "__main__":

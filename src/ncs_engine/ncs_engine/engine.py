@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 from typing import Iterable, Sequence
 
+import numba
 import numpy as np
 
 from ncs_controller import DiscreteController
@@ -20,6 +21,7 @@ from ncs_core.errors import NCSValueError
 from ncs_netem import path_arrays
 from ncs_plant import DiscretePlant, PeriodResponse
 
+from . import lockstep
 from .kernel import N_METRICS, run_lanes
 from .loop import LoopSpec
 from .result import EpisodeBatch
@@ -119,8 +121,13 @@ def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | 
 
 
 def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[DiscreteController],
-                 cidx: np.ndarray, record: bool = False, full_metrics: bool = True) -> EpisodeBatch:
-    """Run lanes whose controller is ``ctrls[cidx[lane]]`` (see :func:`simulate`)."""
+                 cidx: np.ndarray, record: bool = False, full_metrics: bool = True,
+                 use_lockstep: bool = True) -> EpisodeBatch:
+    """Run lanes whose controller is ``ctrls[cidx[lane]]`` (see :func:`simulate`).
+
+    ``use_lockstep=False`` keeps the batch on the numba kernel even where the lock-step kernel
+    (:mod:`ncs_engine.lockstep`, the same results) would take it.
+    """
     plant = _plant(loop)
     g = loop.grid
     Ad, Bd, Cd, Dd, cmodal = pack_controllers(ctrls)
@@ -135,6 +142,12 @@ def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[Discr
     c = loop.cost
     pr = _period(loop)
     by_seed = np.argsort(s, kind="stable")  # lanes of one seed share its drawn schedule
+    if use_lockstep and lockstep.accepts(plant, pr, g, sc, ca, loop.disturbance_tick, full_metrics, record, cmodal):
+        rows = lockstep.controller_rows(Ad, Bd, Cd, Dd)
+        if rows is not None and lockstep.library() is not None:
+            lockstep.run(plant, pr, g, sc, ca, loop, s, by_seed, cidx, rows, Ad.shape[1] > 2,
+                         numba.get_num_threads(), metrics, counts)
+            return EpisodeBatch(loop, p, s, metrics, counts)
     run_lanes(s, by_seed, pr.Pm, pr.CP, pr.CYab, pr.CYoff, pr.Sab_m, pr.Send, plant.C, plant.D, plant.d, plant.modal,
               pr.W0P, pr.W1P, pr.MP, pr.W0ab, pr.W1ab, pr.Mres, pr.W0off, pr.W1off, pr.Moff, pr.Xeq,
               Ad, Bd, Cd, Dd, cmodal, cidx,

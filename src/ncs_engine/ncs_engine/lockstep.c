@@ -1,0 +1,753 @@
+/* The lock-step episode kernel: four lanes per AVX2 vector, the paper's common case.
+ *
+ * A second implementation of the compiled kernel's common case (ncs_engine/kernel.py:
+ * _run_lane with _periods_small, and ncs_netem/channel.py: packet_arrivals, receiver_events
+ * with TSO buffers), written so that four lanes share every arithmetic instruction of the
+ * sampling-period loop. Every lane performs the same IEEE operations in the same order as the
+ * numba kernel (no fused multiply-add: built with -ffp-contract=off), so the results are equal
+ * bit for bit; tests/test_lockstep.py checks that on every case the fast path accepts.
+ *
+ * Scope (ncs_engine/lockstep.py decides): modal plant of one or two states whose modes all have
+ * an equilibrium, a controller of at most two states or a diagonal one of at most twelve, TSO
+ * buffers on both paths, no load disturbance, J only, nothing recorded. Anything else runs on
+ * the numba kernel.
+ *
+ * Per lane: the network schedule of each path is drawn and turned into receiver events
+ * (scalar, one lane at a time; a lane with the seed of the lane before it reuses its schedule),
+ * then four lanes step through the sampling periods together. A period in which more than one
+ * command lands, or whose cost cannot be integrated in closed form, is finished lane by lane
+ * in scalar code with the same operations as the numba kernel.
+ */
+#include <immintrin.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define KEY_BITS 20
+#define KEY_ONE (INT64_C(1) << KEY_BITS)
+#define BIG (INT64_C(1) << 62)
+#define SAFE (1.0 + 1e-9)
+#define NZ 12
+#define SROW 16  /* int32 per period in a schedule row: held, off, q, rare of four lanes */
+#define RING 512 /* periods of measurement and command history kept where that is enough */
+
+typedef uint64_t u64;
+typedef int64_t i64;
+
+/* ---------------------------------------------------------------- random streams (rng.py) */
+static u64 splitmix64(u64 z)
+{
+    z = (z ^ (z >> 30)) * UINT64_C(0xBF58476D1CE4E5B9);
+    z = (z ^ (z >> 27)) * UINT64_C(0x94D049BB133111EB);
+    return z ^ (z >> 31);
+}
+
+static void seed_state(i64 seed, i64 stream, u64 s[4])
+{
+    u64 x = (u64)seed ^ ((u64)stream * UINT64_C(0xD1B54A32D192ED03));
+    for (int i = 0; i < 4; i++) {
+        x = x + UINT64_C(0x9E3779B97F4A7C15);
+        s[i] = splitmix64(x);
+    }
+    if (s[0] == 0 && s[1] == 0 && s[2] == 0 && s[3] == 0)
+        s[0] = 1;
+}
+
+/* ------------------------------------------------------------------- a path (channel.py) */
+typedef struct {
+    i64 thr, stream, exclusive, n_q, n_tr;
+    const double *qtable, *trace;
+} Path;
+
+/* The draws of four lanes as vectors, for a path whose delay law is uniform or constant (a
+ * two-point quantile table) and has no trace: the float-to-integer conversion below is exact
+ * under 2**52, which vec_ok checks. */
+typedef struct {
+    __m256i s0, s1, s2, s3, thr;
+    __m256d q0, span, scale;
+} VDraw;
+
+static int vec_ok(const Path *p, double h)
+{
+    const double hi = p->qtable[0] > p->qtable[1] ? p->qtable[0] : p->qtable[1];
+    return p->n_tr == 0 && p->n_q == 1 && hi * ((double)KEY_ONE / h) < 0x1p51;
+}
+
+/* seed four lanes' streams of a path; their first draw (the trace offset) is taken */
+static void seed4(const i64 seed[4], const Path *p, u64 st[4][4], u64 first[4])
+{
+    for (int j = 0; j < 4; j++) {
+        seed_state(seed[j], p->stream, st[j]);
+        u64 *s = st[j];
+        first[j] = s[0] + s[3];
+        u64 t = s[1] << 17;
+        s[2] ^= s[0]; s[3] ^= s[1]; s[1] ^= s[2]; s[0] ^= s[3]; s[2] ^= t;
+        s[3] = (s[3] << 45) | (s[3] >> 19);
+    }
+}
+
+static VDraw vdraw_init(const i64 seed[4], const Path *p, double h)
+{
+    u64 st[4][4], first[4];
+    seed4(seed, p, st, first);
+    VDraw v;
+    v.s0 = _mm256_setr_epi64x((i64)st[0][0], (i64)st[1][0], (i64)st[2][0], (i64)st[3][0]);
+    v.s1 = _mm256_setr_epi64x((i64)st[0][1], (i64)st[1][1], (i64)st[2][1], (i64)st[3][1]);
+    v.s2 = _mm256_setr_epi64x((i64)st[0][2], (i64)st[1][2], (i64)st[2][2], (i64)st[3][2]);
+    v.s3 = _mm256_setr_epi64x((i64)st[0][3], (i64)st[1][3], (i64)st[2][3], (i64)st[3][3]);
+    v.thr = _mm256_set1_epi64x(p->thr);
+    v.q0 = _mm256_set1_pd(p->qtable[0]);
+    v.span = _mm256_set1_pd(p->qtable[1] - p->qtable[0]);
+    v.scale = _mm256_set1_pd((double)KEY_ONE / h);
+    return v;
+}
+
+/* packet k of four lanes: xoshiro256+ step, loss, delay, arrival key (-1 if lost) */
+static inline __m256i vdraw_step(VDraw *v, __m256i base)
+{
+    const __m256i lo32 = _mm256_set1_epi64x(0xFFFFFFFF), magic = _mm256_set1_epi64x(0x4330000000000000);
+    const __m256d two52 = _mm256_set1_pd(0x1p52), inv32 = _mm256_set1_pd(1.0 / 4294967296.0);
+    __m256i z = _mm256_add_epi64(v->s0, v->s3), t = _mm256_slli_epi64(v->s1, 17);
+    v->s2 = _mm256_xor_si256(v->s2, v->s0);
+    v->s3 = _mm256_xor_si256(v->s3, v->s1);
+    v->s1 = _mm256_xor_si256(v->s1, v->s2);
+    v->s0 = _mm256_xor_si256(v->s0, v->s3);
+    v->s2 = _mm256_xor_si256(v->s2, t);
+    v->s3 = _mm256_or_si256(_mm256_slli_epi64(v->s3, 45), _mm256_srli_epi64(v->s3, 19));
+    __m256i lost = _mm256_cmpgt_epi64(v->thr, _mm256_srli_epi64(z, 32));
+    /* (double)(z & 0xFFFFFFFF), exactly: 2**52 + v has v in its mantissa */
+    __m256d u = _mm256_mul_pd(_mm256_sub_pd(_mm256_castsi256_pd(_mm256_or_si256(_mm256_and_si256(z, lo32), magic)), two52), inv32);
+    __m256d d = _mm256_add_pd(v->q0, _mm256_mul_pd(u, v->span));
+    /* (i64)(d * scale + 0.5): truncation is floor for a non-negative value */
+    __m256d x = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(d, v->scale), _mm256_set1_pd(0.5)));
+    __m256i ki = _mm256_sub_epi64(_mm256_castpd_si256(_mm256_add_pd(x, two52)), magic);
+    return _mm256_blendv_epi8(_mm256_add_epi64(base, ki), _mm256_set1_epi64x(-1), lost);
+}
+
+/* packet_arrivals for four lanes of one path: keys4[4 k + j] = arrival time of lane j's packet
+ * k in 2**-20 ticks, or -1 if lost; one lane at a time where vec_ok does not hold */
+static void packet_arrivals4(const i64 seed[4], const Path *p, i64 n, i64 m, double h, i64 *keys4)
+{
+    const i64 step = m * KEY_ONE;
+    if (vec_ok(p, h)) {
+        VDraw v = vdraw_init(seed, p, h);
+        for (i64 k = 0; k < n; k++)
+            _mm256_storeu_si256((__m256i *)(keys4 + 4 * k), vdraw_step(&v, _mm256_set1_epi64x(k * step)));
+        return;
+    }
+    u64 st[4][4], first[4];
+    seed4(seed, p, st, first);
+    const double q0 = p->qtable[0], span = p->qtable[1] - p->qtable[0];
+    const double inv32 = 1.0 / 4294967296.0, scale = (double)KEY_ONE / h;
+    const i64 n_q = p->n_q;
+    for (int j = 0; j < 4; j++) {
+        u64 s0 = st[j][0], s1 = st[j][1], s2 = st[j][2], s3 = st[j][3];
+        i64 offset = p->n_tr > 0 ? (i64)(first[j] % (u64)p->n_tr) : 0;
+        const u64 thr = (u64)p->thr;
+        for (i64 k = 0; k < n; k++) {
+            u64 z = s0 + s3, t = s1 << 17;
+            s2 ^= s0; s3 ^= s1; s1 ^= s2; s0 ^= s3; s2 ^= t;
+            s3 = (s3 << 45) | (s3 >> 19);
+            int lost = (z >> 32) < thr;
+            double d;
+            if (p->n_tr > 0) {
+                d = p->trace[(offset + k) % p->n_tr];
+                lost = lost || d < 0.0;
+            } else {
+                double u = (double)(i64)(z & UINT64_C(0xFFFFFFFF)) * inv32;
+                if (n_q == 1) {
+                    d = q0 + u * span;
+                } else {
+                    double pos = u * (double)n_q;
+                    i64 i = (i64)pos;
+                    d = p->qtable[i] + (pos - (double)i) * (p->qtable[i + 1] - p->qtable[i]);
+                }
+            }
+            i64 key = k * step + (i64)(d * scale + 0.5);
+            keys4[4 * k + j] = lost ? -1 : key;
+        }
+    }
+}
+
+/* both paths' draws of four lanes; in one loop where both are vector paths (two independent
+ * streams in flight) */
+static void packet_arrivals4x2(const i64 seed[4], const Path *a, const Path *b, i64 n, i64 m, double h,
+                               i64 *keys_a, i64 *keys_b)
+{
+    if (!(vec_ok(a, h) && vec_ok(b, h))) {
+        packet_arrivals4(seed, a, n, m, h, keys_a);
+        packet_arrivals4(seed, b, n, m, h, keys_b);
+        return;
+    }
+    VDraw va = vdraw_init(seed, a, h), vb = vdraw_init(seed, b, h);
+    const i64 step = m * KEY_ONE;
+    for (i64 k = 0; k < n; k++) {
+        const __m256i base = _mm256_set1_epi64x(k * step);
+        _mm256_storeu_si256((__m256i *)(keys_a + 4 * k), vdraw_step(&va, base));
+        _mm256_storeu_si256((__m256i *)(keys_b + 4 * k), vdraw_step(&vb, base));
+    }
+}
+
+/* receiver_events with the TSO buffer, four lanes at once (see channel.py for the argument):
+ * the counts of each lane, and its hold changes as packet numbers, newest first, in
+ * order[j * n ...] (ne[j] of them) */
+static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts[4][5], int32_t *order,
+                      i64 ne_out[4])
+{
+    const i64 late_key = (n_ticks << KEY_BITS) - bias;
+    const __m256i vbias = _mm256_set1_epi64x(bias), vbig = _mm256_set1_epi64x(BIG), zero = _mm256_setzero_si256();
+    const __m256i late_m1 = _mm256_set1_epi64x(late_key - 1), one = _mm256_set1_epi64x(1);
+    __m256i min_key = late_m1, min_tick = _mm256_set1_epi64x(n_ticks);
+    __m256i n_acc = zero, n_drop = zero, n_late = zero;
+    i64 ne0 = 0, ne1 = 0, ne2 = 0, ne3 = 0;
+    int32_t *o0 = order, *o1 = order + n, *o2 = order + 2 * n, *o3 = order + 3 * n;
+    for (i64 q = n - 1; q >= 0; q--) {
+        __m256i kr = _mm256_loadu_si256((const __m256i *)(keys4 + 4 * q));
+        __m256i lost = _mm256_cmpgt_epi64(zero, kr);
+        __m256i kq = _mm256_blendv_epi8(kr, vbig, lost);
+        __m256i t = _mm256_srli_epi64(_mm256_add_epi64(kq, vbias), KEY_BITS); /* kq + bias >= 0 */
+        n_drop = _mm256_sub_epi64(n_drop, lost);
+        n_late = _mm256_sub_epi64(n_late, _mm256_andnot_si256(lost, _mm256_cmpgt_epi64(kq, late_m1)));
+        __m256i gt = _mm256_cmpgt_epi64(kq, min_key);
+        n_acc = _mm256_add_epi64(n_acc, _mm256_add_epi64(gt, one)); /* +1 unless kq > min_key */
+        min_key = _mm256_blendv_epi8(kq, min_key, gt);
+        __m256i ev = _mm256_cmpgt_epi64(min_tick, t);
+        min_tick = _mm256_blendv_epi8(min_tick, t, ev);
+        int bits = _mm256_movemask_pd(_mm256_castsi256_pd(ev));
+        o0[ne0] = (int32_t)q; ne0 += bits & 1;
+        o1[ne1] = (int32_t)q; ne1 += bits >> 1 & 1;
+        o2[ne2] = (int32_t)q; ne2 += bits >> 2 & 1;
+        o3[ne3] = (int32_t)q; ne3 += bits >> 3 & 1;
+    }
+    i64 acc[4], drop[4], late[4];
+    _mm256_storeu_si256((__m256i *)acc, n_acc);
+    _mm256_storeu_si256((__m256i *)drop, n_drop);
+    _mm256_storeu_si256((__m256i *)late, n_late);
+    const i64 ne[4] = {ne0, ne1, ne2, ne3};
+    for (int j = 0; j < 4; j++) {
+        counts[j][0] = n;
+        counts[j][1] = drop[j];
+        counts[j][2] = n - drop[j] - late[j] - acc[j];
+        counts[j][3] = acc[j];
+        counts[j][4] = late[j];
+        ne_out[j] = ne[j];
+    }
+}
+
+/* ---------------------------------------------------------- four lanes' schedules (kernel.py) */
+typedef struct {
+    /* one row of SROW per period: the four lanes' held, off, q, rare side by side */
+    int32_t *held; /* 1 + stamp of the measurement held at instant k (0: none) */
+    int32_t *off;  /* tick offset of the first command landing in period k (m: none) */
+    int32_t *q;    /* its stamp (-1: none) */
+    int32_t *rare; /* 1 where more commands land in period k */
+    i64 lag;       /* the oldest measurement or command any period reads, in periods back */
+    i64 *ovt[4];   /* per lane: (k, offset, stamp) of the further ones, ended by k = BIG */
+    i64 *ca_t[4], *ca_q[4];
+    i64 n_ca[4];
+    i64 counts[4][2][5];
+    i64 seed[4];
+    int valid;
+} Sched4;
+
+/* a // m for 0 <= a, by multiplication: with M = floor(2**32 / m) + 1, (a M) >> 32 is the
+ * quotient whenever a m < 2**32 (the error a (M m - 2**32) / (m 2**32) stays below 1 / m); the
+ * caller checks that bound for every a it divides and passes M = 0 where it fails, which takes a
+ * float estimate and corrects it */
+typedef struct {
+    i64 m;
+    u64 M;
+    double inv_m;
+} Div;
+
+static Div div_by(i64 m, i64 a_max)
+{
+    Div v = {m, 0, 1.0 / (double)m};
+    if (a_max >= 0 && (u64)a_max * (u64)m < (UINT64_C(1) << 32))
+        v.M = (UINT64_C(1) << 32) / (u64)m + 1;
+    return v;
+}
+
+static inline i64 floor_div(i64 a, const Div *v)
+{
+    if (v->M)
+        return (i64)(((u64)a * v->M) >> 32);
+    i64 q = (i64)((double)a * v->inv_m);
+    q = (q + 1) * v->m <= a ? q + 1 : q;
+    return q * v->m > a ? q - 1 : q;
+}
+
+/* _instants for four lanes, straight from the receiver scans: the schedule rows, the ovt lists,
+ * the oldest value any period reads (lag), and the command events themselves where the ISCO of
+ * the applied signal needs them */
+static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc, const int32_t *ord_sc,
+                      const i64 ne_sc[4], const i64 *keys_ca, const int32_t *ord_ca, const i64 ne_ca[4],
+                      int keep_events, Sched4 *S)
+{
+    const i64 n = K;
+    /* the largest tick divided below: a packet arriving within the horizon, plus d and m */
+    const Div dv = div_by(m, K * m + d + m);
+    const __m128i none = _mm_set1_epi32(-1), vm = _mm_set1_epi32((int32_t)m), zero = _mm_setzero_si128();
+    for (i64 k = 0; k < K; k++) {
+        _mm_storeu_si128((__m128i *)(S->held + SROW * k), none);
+        _mm_storeu_si128((__m128i *)(S->off + SROW * k), vm);
+        _mm_storeu_si128((__m128i *)(S->q + SROW * k), none);
+        _mm_storeu_si128((__m128i *)(S->rare + SROW * k), zero);
+    }
+    /* the measurement held from each instant on: events oldest first, the last of an instant wins */
+    for (int j = 0; j < 4; j++) {
+        const int32_t *oj = ord_sc + j * n;
+        for (i64 i = ne_sc[j] - 1; i >= 0; i--) {
+            const i64 q = oj[i], t = (keys_sc[4 * q + j] + bias_sc) >> KEY_BITS;
+            const i64 kk = floor_div(t + m - 1, &dv);
+            S->held[SROW * (kk < K ? kk : K) + j] = (int32_t)(q + 1); /* row K: past the horizon */
+        }
+    }
+    __m128i prev = zero, lag = zero;
+    for (i64 k = 0; k < K; k++) {
+        __m128i hk = _mm_loadu_si128((const __m128i *)(S->held + SROW * k));
+        prev = _mm_blendv_epi8(hk, prev, _mm_cmplt_epi32(hk, zero));
+        _mm_storeu_si128((__m128i *)(S->held + SROW * k), prev);
+        lag = _mm_max_epi32(lag, _mm_sub_epi32(_mm_set1_epi32((int32_t)(k + 1)), prev));
+    }
+    int32_t lg[4];
+    _mm_storeu_si128((__m128i *)lg, lag);
+    i64 max_lag = lg[0];
+    for (int j = 1; j < 4; j++)
+        max_lag = lg[j] > max_lag ? lg[j] : max_lag;
+    /* the commands landing in each period, oldest first */
+    for (int j = 0; j < 4; j++) {
+        const int32_t *oj = ord_ca + j * n;
+        i64 n_ov = 0, prev_k = -1, ie = 0;
+        i64 *ovt = S->ovt[j];
+        for (i64 i = ne_ca[j] - 1; i >= 0; i--, ie++) {
+            const i64 q = oj[i], t = (keys_ca[4 * q + j] + bias_ca) >> KEY_BITS;
+            if (keep_events) {
+                S->ca_t[j][ie] = t;
+                S->ca_q[j][ie] = q;
+            }
+            const i64 tp = t + d, kp = floor_div(tp, &dv);
+            if (kp >= K)
+                continue; /* lands after the horizon (and so do the rest) */
+            const i64 off = tp - kp * m;
+            max_lag = kp - q > max_lag ? kp - q : max_lag;
+            /* without branches (which command comes first in its period is random): the first
+             * goes to the period's row, a further one to row K (unused) and to the ovt list */
+            const int extra = kp == prev_k;
+            const i64 row = extra ? K : kp;
+            S->off[SROW * row + j] = (int32_t)off;
+            S->q[SROW * row + j] = (int32_t)q;
+            S->rare[SROW * kp + j] |= extra;
+            ovt[3 * n_ov] = kp;
+            ovt[3 * n_ov + 1] = off;
+            ovt[3 * n_ov + 2] = q;
+            n_ov += extra;
+            prev_k = kp;
+        }
+        ovt[3 * n_ov] = BIG;
+        S->n_ca[j] = ne_ca[j];
+        if (keep_events) {
+            S->ca_t[j][ie] = BIG;
+            S->ca_q[j][ie] = -1;
+        }
+    }
+    S->lag = max_lag;
+}
+
+static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, i64 K, i64 d, double h,
+                      int keep_events, i64 *keys4 /* 2 x 4 K */, int32_t *order /* 2 x 4 K */, Sched4 *S)
+{
+    const i64 n_ticks = K * m;
+    const i64 bias_sc = sc->exclusive ? KEY_ONE : KEY_ONE - 1, bias_ca = ca->exclusive ? KEY_ONE : KEY_ONE - 1;
+    i64 cnt[4][5], ne_sc[4], ne_ca[4];
+    i64 *keys_ca = keys4 + 4 * K;
+    int32_t *ord_ca = order + 4 * K;
+    packet_arrivals4x2(seed, sc, ca, K, m, h, keys4, keys_ca);
+    tso_scan4(keys4, K, n_ticks, bias_sc, cnt, order, ne_sc);
+    for (int j = 0; j < 4; j++)
+        memcpy(S->counts[j][0], cnt[j], sizeof cnt[j]);
+    tso_scan4(keys_ca, K, n_ticks, bias_ca, cnt, ord_ca, ne_ca);
+    for (int j = 0; j < 4; j++) {
+        memcpy(S->counts[j][1], cnt[j], sizeof cnt[j]);
+        S->seed[j] = seed[j];
+    }
+    instants4(m, K, d, bias_sc, bias_ca, keys4, order, ne_sc, keys_ca, ord_ca, ne_ca, keep_events, S);
+    S->valid = 1;
+}
+
+/* ----------------------------------------------------------------------- the plant constants */
+typedef struct {
+    i64 m, K, d, two, mid, isco_applied;
+    double h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab;
+    double c[2], cp0[2], mp[2], xq[2], w0[2], w1p[2], pm[2], sab[2];
+    const double *CYab, *CYoff, *CP, *rows; /* rows: (m+1) x 8 */
+} Plant;
+
+/* the closed-form test failed: integrate the period's ticks (same operations as the kernel) */
+static void ticks_cost(const Plant *P, double *a_itae, double vp, double dv, i64 off, double x0,
+                       double x1, double tf0)
+{
+    const i64 m = P->m;
+    for (i64 i = 0; i < m; i++) {
+        double yi = P->CYab[i] * vp + P->CYoff[off * m + i] * dv + P->CP[2 * i] * x0;
+        if (P->two)
+            yi += P->CP[2 * i + 1] * x1;
+        a_itae[i] += ((tf0 + (double)i) * P->h) * fabs(P->r - yi);
+    }
+}
+
+/* a period in which more than one command lands: every tick's output, then its cost */
+static void rare_period(const Plant *P, const i64 *ovt, i64 *p_ov, i64 k, const double *uc, i64 mask,
+                        double *a_itae, double *yb, double vp, double dv, i64 off, double *ua,
+                        double *x0, double *x1, double tf0)
+{
+    const i64 m = P->m;
+    for (i64 i = 0; i < m; i++) {
+        double yi = P->CYab[i] * vp + P->CYoff[off * m + i] * dv + P->CP[2 * i] * *x0;
+        if (P->two)
+            yi += P->CP[2 * i + 1] * *x1;
+        yb[i] = yi;
+    }
+    double n0 = P->pm[0] * *x0 + P->sab[0] * vp + P->rows[8 * off + 4] * dv;
+    double n1 = P->pm[1] * *x1 + P->sab[1] * vp + P->rows[8 * off + 5] * dv;
+    while (ovt[3 * *p_ov] == k) {
+        i64 o2 = ovt[3 * *p_ov + 1];
+        double u_new = uc[4 * (ovt[3 * *p_ov + 2] & mask)];
+        double dv2 = u_new - *ua;
+        *ua = u_new;
+        for (i64 i = o2; i < m; i++)
+            yb[i] += P->CYoff[o2 * m + i] * dv2;
+        n0 += P->rows[8 * o2 + 4] * dv2;
+        n1 += P->rows[8 * o2 + 5] * dv2;
+        (*p_ov)++;
+    }
+    for (i64 i = 0; i < m; i++)
+        a_itae[i] += ((tf0 + (double)i) * P->h) * fabs(P->r - yb[i]);
+    *x0 = n0;
+    *x1 = n1;
+}
+
+#define LD(p) _mm256_loadu_pd(p)
+#define ST(p, v) _mm256_storeu_pd(p, v)
+#define SET1(x) _mm256_set1_pd(x)
+#define ADD _mm256_add_pd
+#define SUB _mm256_sub_pd
+#define MUL _mm256_mul_pd
+
+static inline __m256d vabs(__m256d v) { return _mm256_andnot_pd(_mm256_set1_pd(-0.0), v); }
+
+/* four lanes through every sampling period; ctl[j] -> 40 doubles (dd, a[12], b[12], c[12], csub1) */
+static inline __attribute__((always_inline)) void periods4_body(const Plant *P, const int two, const int mid,
+                                                                const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, i64 mask,
+                     double *a_itae /* 4 x m */, double *yb, double out[4][8])
+{
+    const i64 m = P->m, K = P->K;
+    const double mm1 = 0.5 * (double)m * (double)(m - 1);
+    __m256d x0 = _mm256_setzero_pd(), x1 = x0, ua = x0, si = x0, sl = x0, dist_on = x0;
+    __m256d xa = x0, xb = x0;
+    __m256d z[NZ], za[NZ], zb[NZ], zc[NZ];
+    double tmp[4];
+#define LANES(expr) (tmp[0] = ctl[0][expr], tmp[1] = ctl[1][expr], tmp[2] = ctl[2][expr], tmp[3] = ctl[3][expr], LD(tmp))
+    const __m256d dd = LANES(0);
+    for (int i = 0; i < NZ; i++) {
+        z[i] = _mm256_setzero_pd();
+        za[i] = LANES(1 + i);
+        zb[i] = LANES(13 + i);
+        zc[i] = LANES(25 + i);
+    }
+    const __m256d ca0 = za[0], ca2 = zb[0], ca3 = zc[0], cb0 = za[1], cb1 = LANES(37), cb2 = zb[1], cb3 = zc[1];
+#undef LANES
+    const __m256d r = SET1(P->r), Dp = SET1(P->Dp), ybnd = SET1(P->y_bound), inf = SET1(INFINITY);
+    const __m256d c_0 = SET1(P->c[0]), c_1 = SET1(P->c[1]);
+    const __m256d cp0_0 = SET1(P->cp0[0]), cp0_1 = SET1(P->cp0[1]), mp_0 = SET1(P->mp[0]), mp_1 = SET1(P->mp[1]);
+    const __m256d xq_0 = SET1(P->xq[0]), xq_1 = SET1(P->xq[1]), w0_0 = SET1(P->w0[0]), w0_1 = SET1(P->w0[1]);
+    const __m256d w1_0 = SET1(P->w1p[0]), w1_1 = SET1(P->w1p[1]), pm_0 = SET1(P->pm[0]), pm_1 = SET1(P->pm[1]);
+    const __m256d sab_0 = SET1(P->sab[0]), sab_1 = SET1(P->sab[1]), CY0 = SET1(P->CYab[0]);
+    const __m256d W0ab = SET1(P->W0ab), W1ab = SET1(P->W1ab), safe = SET1(SAFE), zero = _mm256_setzero_pd();
+    const __m256d neg0 = SET1(-0.0);
+    const double *rows = P->rows;
+    i64 p_ov[4] = {0, 0, 0, 0};
+    double t_div[4] = {-1.0, -1.0, -1.0, -1.0};
+    int alive = 0xF;
+    double tf0s = 0.0;
+    for (i64 k = 0; k < K; k++) {
+        const __m256d vp = ADD(ua, dist_on);
+        __m256d y = ADD(MUL(Dp, vp), MUL(c_0, x0));
+        if (two)
+            y = ADD(y, MUL(c_1, x1));
+        /* |y| > bound, or y not finite */
+        const __m256d ay = vabs(y);
+        int bad = _mm256_movemask_pd(_mm256_or_pd(_mm256_cmp_pd(ay, ybnd, _CMP_GT_OQ),
+                                                  _mm256_cmp_pd(ay, inf, _CMP_NLT_UQ))) & alive;
+        if (bad) {
+            for (int j = 0; j < 4; j++)
+                if (bad >> j & 1)
+                    t_div[j] = (double)k * P->Ts;
+            alive &= ~bad;
+            if (!alive)
+                break;
+        }
+        ST(ysx + 4 * ((k + 1) & mask), y);
+        const int32_t *hk = S->held + SROW * k;
+        const __m256d yh = _mm256_setr_pd(ysx[4 * (hk[0] & mask)], ysx[4 * (hk[1] & mask) + 1],
+                                          ysx[4 * (hk[2] & mask) + 2], ysx[4 * (hk[3] & mask) + 3]);
+        const __m256d e = SUB(r, yh);
+        __m256d u;
+        if (!mid) {
+            u = ADD(ADD(MUL(dd, e), MUL(ca3, xa)), MUL(cb3, xb));
+            xb = ADD(ADD(MUL(cb0, xb), MUL(cb1, xa)), MUL(cb2, e));
+            xa = ADD(MUL(ca0, xa), MUL(ca2, e));
+        } else {
+            __m256d s03 = ADD(ADD(MUL(zc[0], z[0]), MUL(zc[1], z[1])), ADD(MUL(zc[2], z[2]), MUL(zc[3], z[3])));
+            __m256d s47 = ADD(ADD(MUL(zc[4], z[4]), MUL(zc[5], z[5])), ADD(MUL(zc[6], z[6]), MUL(zc[7], z[7])));
+            __m256d s8b = ADD(ADD(MUL(zc[8], z[8]), MUL(zc[9], z[9])), ADD(MUL(zc[10], z[10]), MUL(zc[11], z[11])));
+            u = ADD(MUL(dd, e), ADD(ADD(s03, s47), s8b));
+            for (int i = 0; i < NZ; i++)
+                z[i] = ADD(MUL(za[i], z[i]), MUL(zb[i], e));
+        }
+        ST(uc + 4 * (k & mask), u);
+        si = ADD(si, MUL(u, u));
+        const int32_t *row = S->held + SROW * k; /* held, off, q, rare of the four lanes */
+        const i64 off[4] = {row[4], row[5], row[6], row[7]};
+        const __m128i q4 = _mm_loadu_si128((const __m128i *)(row + 8));
+        const __m128i rare4 = _mm_cmpgt_epi32(_mm_loadu_si128((const __m128i *)(row + 12)), _mm_setzero_si128());
+        const int rare = _mm_movemask_ps(_mm_castsi128_ps(rare4));
+        const __m128i qc = _mm_and_si128(_mm_max_epi32(q4, _mm_setzero_si128()), _mm_set1_epi32((int32_t)mask));
+        const __m256d uq = _mm256_setr_pd(uc[4 * _mm_extract_epi32(qc, 0)], uc[4 * _mm_extract_epi32(qc, 1) + 1],
+                                          uc[4 * _mm_extract_epi32(qc, 2) + 2], uc[4 * _mm_extract_epi32(qc, 3) + 3]);
+        const __m256d none = _mm256_castsi256_pd(_mm256_cvtepi32_epi64(_mm_cmpgt_epi32(_mm_setzero_si128(), q4)));
+        const __m256d u_new = _mm256_blendv_pd(uq, ua, none);
+        const __m256d dv = SUB(u_new, ua);
+        ua = u_new;
+        const double tf0 = tf0s;
+        tf0s = (double)((k + 1) * m);
+        /* the per-offset constants of the four lanes (rows of 8), transposed in 128-bit halves:
+         * cross-half shuffles of 256 bits are slow on some cores */
+        const double *pA = rows + 8 * off[0], *pB = rows + 8 * off[1], *pC = rows + 8 * off[2], *pD = rows + 8 * off[3];
+#define PAIR(i, UNPACK) _mm256_insertf128_pd(_mm256_castpd128_pd256(UNPACK(_mm_loadu_pd(pA + i), _mm_loadu_pd(pB + i))), \
+                                             UNPACK(_mm_loadu_pd(pC + i), _mm_loadu_pd(pD + i)), 1)
+        const __m256d g0 = PAIR(0, _mm_unpacklo_pd), g1 = PAIR(0, _mm_unpackhi_pd);
+        const __m256d g2 = PAIR(2, _mm_unpacklo_pd), g3 = PAIR(2, _mm_unpackhi_pd);
+        const __m256d g4 = PAIR(4, _mm_unpacklo_pd), g5 = PAIR(4, _mm_unpackhi_pd);
+#undef PAIR
+        /* J only: the closed form where the error cannot change sign in the period */
+        __m256d y0 = ADD(ADD(MUL(CY0, vp), MUL(g0, dv)), MUL(cp0_0, x0));
+        __m256d bound = ADD(MUL(g1, vabs(dv)), MUL(mp_0, vabs(SUB(x0, MUL(xq_0, vp)))));
+        __m256d s0 = ADD(ADD(MUL(W0ab, vp), MUL(g2, dv)), MUL(w0_0, x0));
+        __m256d s1 = ADD(ADD(MUL(W1ab, vp), MUL(g3, dv)), MUL(w1_0, x0));
+        if (two) {
+            y0 = ADD(y0, MUL(cp0_1, x1));
+            bound = ADD(bound, MUL(mp_1, vabs(SUB(x1, MUL(xq_1, vp)))));
+            s0 = ADD(s0, MUL(w0_1, x1));
+            s1 = ADD(s1, MUL(w1_1, x1));
+        }
+        const __m256d e0 = SUB(r, y0);
+        const __m256d closed = _mm256_cmp_pd(vabs(e0), MUL(safe, bound), _CMP_GT_OQ);
+        const __m256d vtf0 = SET1(tf0);
+        __m256d sig = SUB(SET1(P->r * ((double)m * tf0 + mm1)), ADD(MUL(vtf0, s0), s1));
+        sig = _mm256_blendv_pd(_mm256_xor_pd(sig, neg0), sig, _mm256_cmp_pd(e0, zero, _CMP_GT_OQ));
+        const int rmask = rare;
+        const __m256d rarev = _mm256_castsi256_pd(_mm256_cvtepi32_epi64(rare4));
+        sl = ADD(sl, _mm256_andnot_pd(rarev, _mm256_and_pd(closed, sig)));
+        const int ticks = ~_mm256_movemask_pd(closed) & ~rmask & alive & 0xF;
+        const __m256d vpa = vp;
+        __m256d nx1 = x1;
+        if (two)
+            nx1 = ADD(ADD(MUL(pm_1, x1), MUL(sab_1, vp)), MUL(g5, dv));
+        const __m256d nx0 = ADD(ADD(MUL(pm_0, x0), MUL(sab_0, vp)), MUL(g4, dv));
+        if ((rmask & alive) | ticks) {
+            double vx0[4], vx1[4], vua[4], vvp[4], vdv[4], n0[4], n1[4];
+            ST(vx0, x0); ST(vx1, x1); ST(vua, ua); ST(vvp, vpa); ST(vdv, dv); ST(n0, nx0); ST(n1, nx1);
+            for (int j = 0; j < 4; j++) {
+                if (ticks >> j & 1)
+                    ticks_cost(P, a_itae + j * m, vvp[j], vdv[j], off[j], vx0[j], vx1[j], tf0);
+                if ((rmask & alive) >> j & 1) {
+                    double a = vua[j], b0 = vx0[j], b1 = vx1[j];
+                    rare_period(P, S->ovt[j], &p_ov[j], k, uc + j, mask, a_itae + j * m, yb, vvp[j], vdv[j], off[j],
+                                &a, &b0, &b1, tf0);
+                    vua[j] = a;
+                    n0[j] = b0;
+                    n1[j] = two ? b1 : vx1[j];
+                }
+            }
+            ua = LD(vua);
+            x0 = LD(n0);
+            x1 = LD(n1);
+        } else {
+            x0 = nx0;
+            x1 = nx1;
+        }
+    }
+    double vx0[4], vx1[4], vua[4], vsi[4], vsl[4];
+    ST(vx0, x0); ST(vx1, x1); ST(vua, ua); ST(vsi, si); ST(vsl, sl);
+    for (int j = 0; j < 4; j++) {
+        out[j][0] = t_div[j];
+        out[j][1] = vua[j];
+        out[j][2] = vx0[j];
+        out[j][3] = vx1[j];
+        out[j][4] = vsi[j];
+        out[j][5] = vsl[j];
+    }
+}
+
+/* the period loop specialised, so that each variant keeps only its own state in registers */
+#define PERIODS4(NAME, TWO, MID) \
+    static void NAME(const Plant *P, const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, \
+                     i64 mask, double *a_itae, double *yb, double out[4][8]) \
+    { periods4_body(P, TWO, MID, S, ctl, ysx, uc, mask, a_itae, yb, out); }
+PERIODS4(periods4_1s, 0, 0)
+PERIODS4(periods4_2s, 1, 0)
+PERIODS4(periods4_1m, 0, 1)
+PERIODS4(periods4_2m, 1, 1)
+
+static void periods4(const Plant *P, const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, i64 mask,
+                     double *a_itae, double *yb, double out[4][8])
+{
+    if (P->two)
+        (P->mid ? periods4_2m : periods4_2s)(P, S, ctl, ysx, uc, mask, a_itae, yb, out);
+    else
+        (P->mid ? periods4_1m : periods4_1s)(P, S, ctl, ysx, uc, mask, a_itae, yb, out);
+}
+
+/* ---------------------------------------------------------------------------------- the run */
+/* ip: m, K, d, two, mid, isco_applied, sc: thr, stream, exclusive, n_q, n_tr, ca: the same
+ * dp: h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab
+ * sp: 2 x 8 per plant state: C, CP[0], MP, Xeq, W0P, W1P, Phi^m, Sab_m
+ * CP: m x 2 (second column zero for one state); rows: (m+1) x 8: CYoff[o, 0], Moff, W0off,
+ * W1off, Send[o, 0], Send[o, 1], 0, 0; ctl: n_ctl x 40; lanes: the lanes to run, by seed.
+ * Returns 0, or -1 if memory ran out. */
+int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 *cidx, const i64 *ip,
+                     const double *dp, const double *sp, const double *CYab, const double *CYoff,
+                     const double *CP, const double *rows, const double *ctl,
+                     const double *sc_q, const double *sc_tr, const double *ca_q, const double *ca_tr,
+                     double *metrics, i64 *counts)
+{
+    Plant P;
+    P.m = ip[0]; P.K = ip[1]; P.d = ip[2]; P.two = ip[3]; P.mid = ip[4]; P.isco_applied = ip[5];
+    Path sc = {ip[6], ip[7], ip[8], ip[9], ip[10], sc_q, sc_tr};
+    Path ca = {ip[11], ip[12], ip[13], ip[14], ip[15], ca_q, ca_tr};
+    P.h = dp[0]; P.Ts = dp[1]; P.r = dp[2]; P.y_bound = dp[3]; P.penalty = dp[4];
+    P.w1 = dp[5]; P.w2 = dp[6]; P.Dp = dp[7]; P.W0ab = dp[8]; P.W1ab = dp[9];
+    for (int j = 0; j < 2; j++) {
+        P.c[j] = sp[8 * j]; P.cp0[j] = sp[8 * j + 1]; P.mp[j] = sp[8 * j + 2]; P.xq[j] = sp[8 * j + 3];
+        P.w0[j] = sp[8 * j + 4]; P.w1p[j] = sp[8 * j + 5]; P.pm[j] = sp[8 * j + 6]; P.sab[j] = sp[8 * j + 7];
+    }
+    P.CYab = CYab; P.CYoff = CYoff; P.CP = CP; P.rows = rows;
+    const i64 m = P.m, K = P.K, n_ticks = K * m;
+
+    /* the group's schedules, and the previous group's (reused when a group has the same seeds) */
+    Sched4 pool[2];
+    const size_t n32 = SROW * (size_t)(K + 1) + 8 * (size_t)K; /* held, off, q, rare (row K unused); order */
+    const size_t per_lane = 3 * (size_t)(K + 1) + 2 * (size_t)(K + 1); /* ovt, ca_t, ca_q */
+    const size_t n_mem = 2 * 4 * per_lane + 8 * (size_t)K; /* + the keys of both paths */
+    i64 *mem = malloc(sizeof(i64) * n_mem);
+    int32_t *mem32 = malloc(sizeof(int32_t) * 2 * n32);
+    double *fmem = malloc(sizeof(double) * (size_t)(4 * (K + 2) + 4 * K + 4 * m + m));
+    if (!mem || !mem32 || !fmem) {
+        free(mem);
+        free(mem32);
+        free(fmem);
+        return -1;
+    }
+    i64 *w = mem;
+    int32_t *w32 = mem32;
+    int32_t *order = NULL;
+    for (int b = 0; b < 2; b++) {
+        Sched4 *S = &pool[b];
+        S->held = w32;
+        S->off = w32 + 4;
+        S->q = w32 + 8;
+        S->rare = w32 + 12;
+        w32 += SROW * (K + 1);
+        if (b == 0) {
+            order = w32; w32 += 8 * K;
+        }
+        for (int j = 0; j < 4; j++) {
+            S->ovt[j] = w; w += 3 * (K + 1);
+            S->ca_t[j] = w; w += K + 1;
+            S->ca_q[j] = w; w += K + 1;
+        }
+        S->valid = 0;
+    }
+    i64 *keys4 = w; w += 8 * K;
+    if ((size_t)(w - mem) != n_mem || (size_t)(w32 - mem32) > 2 * n32)
+        abort(); /* the layout above and the sizes disagree: a bug, not bad input */
+    double *ysx = fmem, *uc = fmem + 4 * (K + 2), *a_itae = uc + 4 * K, *yb = a_itae + 4 * m;
+    int cur = 1;
+    for (i64 g = 0; g < n_lanes; g += 4) {
+        const double *cl[4];
+        i64 lane[4], seed[4];
+        for (int j = 0; j < 4; j++) {
+            i64 pos = g + j < n_lanes ? g + j : n_lanes - 1; /* a short last group repeats its last lane */
+            lane[j] = lanes[pos];
+            seed[j] = seeds[lane[j]];
+            cl[j] = ctl + 40 * cidx[lane[j]];
+        }
+        const Sched4 *prev = &pool[cur];
+        if (!(prev->valid && prev->seed[0] == seed[0] && prev->seed[1] == seed[1] && prev->seed[2] == seed[2]
+              && prev->seed[3] == seed[3])) {
+            cur ^= 1;
+            schedule4(seed, &sc, &ca, m, K, P.d, P.h, (int)P.isco_applied, keys4, order, &pool[cur]);
+        }
+        const Sched4 *S = &pool[cur];
+        memset(a_itae, 0, sizeof(double) * (size_t)(4 * m));
+        double out[4][8];
+        /* the measurements and commands as rings of RING periods where no period reads further
+         * back (and the applied-signal ISCO, which reads every command, is not asked for) */
+        const i64 mask = !P.isco_applied && S->lag < RING - 1 ? RING - 1 : -1;
+        ysx[0] = ysx[1] = ysx[2] = ysx[3] = 0.0;
+        periods4(&P, S, cl, ysx, uc, mask, a_itae, yb, out);
+        const double TN = (double)n_ticks * P.h, T = (double)K * P.Ts;
+        for (int j = 0; j < 4; j++) {
+            if (g + j >= n_lanes)
+                break;
+            double *mt = metrics + 8 * lane[j];
+            i64 *ct = counts + 10 * lane[j];
+            for (int i = 0; i < 5; i++) {
+                ct[i] = S->counts[j][0][i];
+                ct[5 + i] = S->counts[j][1][i];
+            }
+            const double td = out[j][0], ua = out[j][1], x0 = out[j][2], x1 = out[j][3];
+            if (td < 0.0) {
+                double y = P.Dp * (ua + 0.0);
+                y += P.c[0] * x0;
+                if (P.two)
+                    y += P.c[1] * x1;
+                const double eN = P.r - y;
+                double s_itae = out[j][5] * P.h;
+                for (i64 i = 0; i < m; i++)
+                    s_itae += a_itae[j * m + i];
+                const double itae = P.h * (s_itae + 0.5 * TN * fabs(eN));
+                double isco;
+                if (P.isco_applied) {
+                    isco = 0.0;
+                    const i64 n_ca = S->n_ca[j], *ca_t = S->ca_t[j], *ca_q = S->ca_q[j];
+                    for (i64 i = 0; i < n_ca; i++) {
+                        i64 t1 = i + 1 < n_ca ? ca_t[i + 1] : n_ticks;
+                        double uq = uc[4 * ca_q[i] + j];
+                        isco += uq * uq * (double)(t1 - ca_t[i]);
+                    }
+                    isco *= P.h;
+                } else {
+                    isco = out[j][4] * P.Ts;
+                }
+                mt[0] = P.w1 * itae + P.w2 * isco;
+                mt[1] = itae;
+                mt[2] = isco;
+                for (int i = 3; i < 7; i++)
+                    mt[i] = NAN;
+                mt[7] = -1.0;
+            } else {
+                mt[0] = P.penalty * (2.0 - td / T);
+                for (int i = 1; i < 7; i++)
+                    mt[i] = NAN;
+                mt[7] = td;
+            }
+        }
+    }
+    free(mem);
+    free(mem32);
+    free(fmem);
+    return 0;
+}

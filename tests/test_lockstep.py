@@ -1,0 +1,134 @@
+"""The lock-step C kernel against the numba kernel: the same numbers, bit for bit, wherever it runs.
+
+Tolerance: none; metrics and packet counts are compared with ``np.array_equal``. The cases are
+the engine's test loops (tests/test_engine.py) on the full 40 s horizon, with distinct seeds and in
+a tuning generation's shape (candidates sharing seeds), plus wider networks.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ncs_engine import LoopSpec, lockstep, simulate
+from ncs_engine import engine as eng
+from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, Uniform
+
+from test_engine import CASES, FOPID_P1, PID_P1
+
+pytestmark = pytest.mark.skipif(lockstep.library() is None, reason="no C compiler or no AVX2 here")
+
+MORE = {
+    "P1-wide-delay-heavy-loss": (LoopSpec.paper("P1").replace(
+        network=NetworkSpec.symmetric(ChannelSpec(Uniform(0.0, 0.35), 0.3))), PID_P1),
+    "P1-ideal-network": (LoopSpec.paper("P1").replace(
+        network=NetworkSpec.symmetric(ChannelSpec(Constant(0.0), 0.0))), FOPID_P1),
+    "P1-gamma-delays": (LoopSpec.paper("P1").replace(
+        network=NetworkSpec.symmetric(ChannelSpec(Gamma(2.0, 0.02, 0.0, 0.1), 0.05))), FOPID_P1),
+    "P2-pid-diverging": (LoopSpec.paper("P2"), [0.4, 0.1, 1.0]),
+}
+ALL = {**CASES, **MORE}
+SEEDS = np.array([0, 1, 2, 3, 5, 8, 13, 2**40 + 3, *range(100, 113)])  # 21: a short last group of four
+
+
+def run(loop, x, seeds, use):
+    orig = eng.run_prepared
+    try:
+        eng.run_prepared = lambda *a, **k: orig(*a, **{**k, "use_lockstep": use})
+        return simulate(loop, x, seeds, full_metrics=False)
+    finally:
+        eng.run_prepared = orig
+
+
+def takes_lockstep(loop, x) -> bool:
+    taken = []
+    real = lockstep.run
+    lockstep.run = lambda *a, **k: (taken.append(1), real(*a, **k))[1]
+    try:
+        simulate(loop, x, [0], full_metrics=False)
+    finally:
+        lockstep.run = real
+    return bool(taken)
+
+
+@pytest.mark.parametrize("name", list(ALL))
+def test_same_numbers_as_the_numba_kernel(name):
+    loop, x = ALL[name]
+    x = np.asarray(x, float)
+    scaled = np.repeat(x[None, :] * np.minimum(1 + 0.03 * np.arange(5)[:, None], 2.0 / np.maximum(x, 1e-9)),
+                       4, axis=0)  # 5 candidates x 4 shared seeds
+    for xx, ss in ((x, SEEDS), (scaled, np.tile(np.arange(4), 5))):
+        a, b = run(loop, xx, ss, False), run(loop, xx, ss, True)
+        assert np.array_equal(a.metrics, b.metrics, equal_nan=True)
+        assert np.array_equal(a.counts, b.counts)
+
+
+TAKEN = ["P1-pid-paper-net", "P1-fopid-paper-net", "P2-fopid-paper-net", "P1-inclusive-gamma",
+         "P1-fractional-delay-isco-applied", "P1-diverging", *MORE]
+
+
+@pytest.mark.parametrize("name", list(ALL))
+def test_which_loops_it_takes(name):
+    """The comparison above means something only where the lock-step kernel ran: it takes the
+    paper's loops, and leaves the no-TSO, dense-plant, disturbance and dense-controller ones."""
+    loop, x = ALL[name]
+    assert takes_lockstep(loop, x) == (name in TAKEN)
+
+
+def test_trace_delays_take_the_one_lane_draws(tmp_path):
+    f = tmp_path / "trace.txt"
+    f.write_text("\n".join(str(v) for v in np.random.default_rng(3).uniform(0, 0.1, 997)) + "\nnan\n")
+    loop = LoopSpec.paper("P1").replace(network=NetworkSpec.symmetric(ChannelSpec(Trace(path=str(f)), 0.05)))
+    assert takes_lockstep(loop, PID_P1)
+    a, b = run(loop, PID_P1, SEEDS, False), run(loop, PID_P1, SEEDS, True)
+    assert np.array_equal(a.metrics, b.metrics, equal_nan=True) and np.array_equal(a.counts, b.counts)
+
+
+def test_threads_do_not_change_the_numbers():
+    import numba
+    loop = LoopSpec.paper("P1")
+    seeds = np.arange(70)
+    n = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = run(loop, FOPID_P1, seeds, True).metrics
+    finally:
+        numba.set_num_threads(n)
+    assert np.array_equal(one, run(loop, FOPID_P1, seeds, True).metrics, equal_nan=True)
+
+
+CODE = ("import numpy as np; from ncs_engine import LoopSpec, simulate, lockstep; "
+        "b = simulate(LoopSpec.paper('P1'), [2.598099, 1.329863, 0.049072], np.arange(9), full_metrics=False); "
+        "print(lockstep.library() is not None, repr(b.metrics[:, 0].tolist()))")
+
+
+FAILING_CC = """#!/bin/sh
+# answers --version, then writes half an output file and fails, as a build killed midway would
+if [ "$1" = --version ]; then echo "failing-cc 1.0"; exit 0; fi
+while [ $# -gt 0 ]; do if [ "$1" = -o ]; then echo partial > "$2"; fi; shift; done
+exit 1
+"""
+
+
+@pytest.mark.parametrize("env,built", [({"CC": "/nonexistent/cc"}, False), ({"CC": "FAILING"}, False),
+                                       ({"NCS_LOCKSTEP": "0"}, False), ({}, True)],
+                         ids=["no-compiler", "failing-compiler", "turned-off", "default"])
+def test_without_the_accelerator_the_same_numbers(tmp_path, env, built):
+    """No compiler, a compiler that fails, or the switch off: the numba kernel runs, with the same
+    J; a failed build leaves nothing in the cache directory."""
+    if env.get("CC") == "FAILING":
+        cc = tmp_path / "failing-cc"
+        cc.write_text(FAILING_CC)
+        cc.chmod(0o755)
+        env = {"CC": str(cc)}
+    cache = tmp_path / "cache"
+    out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, check=True,
+                         env={**os.environ, "NCS_LOCKSTEP_CACHE": str(cache), **env}).stdout.split(" ", 1)
+    assert out[0] == str(built)
+    want = run(LoopSpec.paper("P1"), PID_P1, np.arange(9), True).metrics[:, 0].tolist()
+    assert out[1].strip() == repr(want)
+    files = sorted(p.name for p in cache.glob("*")) if cache.exists() else []
+    assert files == ([f"lockstep-{files[0][9:]}"] if built else []) and all(not f.startswith(".") for f in files)
