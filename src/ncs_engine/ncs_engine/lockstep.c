@@ -335,10 +335,10 @@ static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *
             /* without branches (which command comes first in its period is random): the first
              * goes to the period's row, a further one to row K (unused) and to the ovt list */
             const int extra = kp == prev_k;
-            const i64 row = extra ? K : kp;
+            const i64 row = extra ? K : kp, rare_row = extra ? kp : K;
             S->off[SROW * row + j] = (int32_t)off;
             S->q[SROW * row + j] = (int32_t)q;
-            S->rare[SROW * kp + j] |= extra;
+            S->rare[SROW * rare_row + j] = 1;
             ovt[3 * n_ov] = kp;
             ovt[3 * n_ov + 1] = off;
             ovt[3 * n_ov + 2] = q;
