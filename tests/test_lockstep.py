@@ -48,7 +48,7 @@ def takes_lockstep(loop, x) -> bool:
     real = lockstep.run
     lockstep.run = lambda *a, **k: (taken.append(1), real(*a, **k))[1]
     try:
-        simulate(loop, x, [0], full_metrics=False)
+        simulate(loop, x, 0, full_metrics=False)
     finally:
         lockstep.run = real
     return bool(taken)
@@ -67,15 +67,36 @@ def test_same_numbers_as_the_numba_kernel(name):
 
 
 TAKEN = ["P1-pid-paper-net", "P1-fopid-paper-net", "P2-fopid-paper-net", "P1-inclusive-gamma",
-         "P1-fractional-delay-isco-applied", "P1-diverging", *MORE]
+         "P1-fractional-delay-isco-applied", "P1-diverging", "P1-dense-controller-lam2", *MORE]
 
 
 @pytest.mark.parametrize("name", list(ALL))
 def test_which_loops_it_takes(name):
     """The comparison above means something only where the lock-step kernel ran: it takes the
-    paper's loops, and leaves the no-TSO, dense-plant, disturbance and dense-controller ones."""
+    paper's loops (lambda = 2 included: a bidiagonal controller), and leaves the no-TSO,
+    dense-plant and disturbance ones."""
     loop, x = ALL[name]
     assert takes_lockstep(loop, x) == (name in TAKEN)
+
+
+MIXED = np.array([[2.25, 1.85, 0.46, 0.986, 0.567],  # diagonal (11 states)
+                  [2.25, 1.85, 0.46, 1.04, 0.567],   # lambda > 1: an integrator chain (bidiagonal)
+                  [2.5, 1.3, 0.05, 1.0, 1.0],        # PID among FOPIDs: bidiagonal, padded
+                  [2.0, 1.5, 0.3, 1.5, 0.5], [2.2, 1.7, 0.4, 0.9, 1.1], [1.5, 1.2, 0.3, 2.0, 0.3]])
+
+
+@pytest.mark.parametrize("shared", [True, False], ids=["shared-seeds", "distinct-seeds"])
+def test_controllers_of_every_kind_in_one_batch(shared):
+    """Diagonal and bidiagonal controllers in one batch: each kind runs in its own groups, with the
+    numba kernel's order of operations for that kind."""
+    x = np.repeat(MIXED, 7, axis=0)
+    seeds = np.tile(np.arange(7), 6) if shared else np.arange(len(x))
+    loop = LoopSpec.paper("P1")
+    assert takes_lockstep(loop, x)
+    a, b = run(loop, x, seeds, False), run(loop, x, seeds, True)
+    assert np.array_equal(a.metrics, b.metrics, equal_nan=True) and np.array_equal(a.counts, b.counts)
+    kinds = lockstep.controller_rows(*eng.pack_controllers(eng.controllers_for(loop, MIXED))[:4])[1]
+    assert set(kinds.tolist()) == {lockstep.DIAGONAL, lockstep.BIDIAGONAL}
 
 
 def test_trace_delays_take_the_one_lane_draws(tmp_path):

@@ -143,10 +143,9 @@ def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[Discr
     pr = _period(loop)
     by_seed = np.argsort(s, kind="stable")  # lanes of one seed share its drawn schedule
     if use_lockstep and lockstep.accepts(plant, pr, g, sc, ca, loop.disturbance_tick, full_metrics, record, cmodal):
-        rows = lockstep.controller_rows(Ad, Bd, Cd, Dd)
-        if rows is not None and lockstep.library() is not None:
-            lockstep.run(plant, pr, g, sc, ca, loop, s, by_seed, cidx, rows, Ad.shape[1] > 2,
-                         numba.get_num_threads(), metrics, counts)
+        ctl = lockstep.controller_rows(Ad, Bd, Cd, Dd)
+        if ctl is not None and lockstep.library() is not None:
+            lockstep.run(plant, pr, g, sc, ca, loop, s, by_seed, cidx, ctl, numba.get_num_threads(), metrics, counts)
             return EpisodeBatch(loop, p, s, metrics, counts)
     run_lanes(s, by_seed, pr.Pm, pr.CP, pr.CYab, pr.CYoff, pr.Sab_m, pr.Send, plant.C, plant.D, plant.d, plant.modal,
               pr.W0P, pr.W1P, pr.MP, pr.W0ab, pr.W1ab, pr.Mres, pr.W0off, pr.W1off, pr.Moff, pr.Xeq,

@@ -8,7 +8,8 @@
  * bit for bit; tests/test_lockstep.py checks that on every case the fast path accepts.
  *
  * Scope (ncs_engine/lockstep.py decides): modal plant of one or two states whose modes all have
- * an equilibrium, a controller of at most two states or a diagonal one of at most twelve, TSO
+ * an equilibrium, modal controllers of at most twelve states (the kernel's three loops: at most
+ * two states, diagonal, lower bidiagonal; each lane with its own), TSO
  * buffers on both paths, no load disturbance, J only, nothing recorded. Anything else runs on
  * the numba kernel.
  *
@@ -29,6 +30,7 @@
 #define BIG (INT64_C(1) << 62)
 #define SAFE (1.0 + 1e-9)
 #define NZ 12
+#define CTL_ROW 50 /* per controller: D, diagonal[12], B[12], C[12], A[1, 0], subdiagonal A[i, i-1] [12] */
 #define SROW 16  /* int32 per period in a schedule row: held, off, q, rare of four lanes */
 #define RING 512 /* periods of measurement and command history kept where that is enough */
 
@@ -378,7 +380,7 @@ static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, 
 
 /* ----------------------------------------------------------------------- the plant constants */
 typedef struct {
-    i64 m, K, d, two, mid, isco_applied;
+    i64 m, K, d, two, mid, isco_applied, nc; /* mid: 0 small, 1 diagonal, 2 lower bidiagonal */
     double h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab;
     double c[2], cp0[2], mp[2], xq[2], w0[2], w1p[2], pm[2], sab[2];
     const double *CYab, *CYoff, *CP, *rows; /* rows: (m+1) x 8 */
@@ -437,8 +439,8 @@ static void rare_period(const Plant *P, const i64 *ovt, i64 *p_ov, i64 k, const 
 
 static inline __m256d vabs(__m256d v) { return _mm256_andnot_pd(_mm256_set1_pd(-0.0), v); }
 
-/* four lanes through every sampling period; ctl[j] -> 40 doubles (dd, a[12], b[12], c[12], csub1) */
-static inline __attribute__((always_inline)) void periods4_body(const Plant *P, const int two, const int mid,
+/* four lanes through every sampling period; ctl[j] -> CTL_ROW doubles */
+static inline __attribute__((always_inline)) void periods4_body(const Plant *P, const int two, const int kind,
                                                                 const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, i64 mask,
                      double *a_itae /* 4 x m */, double *yb, double out[4][8])
 {
@@ -450,12 +452,15 @@ static inline __attribute__((always_inline)) void periods4_body(const Plant *P, 
     double tmp[4];
 #define LANES(expr) (tmp[0] = ctl[0][expr], tmp[1] = ctl[1][expr], tmp[2] = ctl[2][expr], tmp[3] = ctl[3][expr], LD(tmp))
     const __m256d dd = LANES(0);
+    __m256d zs[NZ]; /* the subdiagonal (kind 2) */
     for (int i = 0; i < NZ; i++) {
         z[i] = _mm256_setzero_pd();
         za[i] = LANES(1 + i);
         zb[i] = LANES(13 + i);
         zc[i] = LANES(25 + i);
+        zs[i] = LANES(38 + i);
     }
+    const i64 nc = P->nc;
     const __m256d ca0 = za[0], ca2 = zb[0], ca3 = zc[0], cb0 = za[1], cb1 = LANES(37), cb2 = zb[1], cb3 = zc[1];
 #undef LANES
     const __m256d r = SET1(P->r), Dp = SET1(P->Dp), ybnd = SET1(P->y_bound), inf = SET1(INFINITY);
@@ -494,10 +499,19 @@ static inline __attribute__((always_inline)) void periods4_body(const Plant *P, 
                                           ysx[4 * (hk[2] & mask) + 2], ysx[4 * (hk[3] & mask) + 3]);
         const __m256d e = SUB(r, yh);
         __m256d u;
-        if (!mid) {
+        if (kind == 0) {
             u = ADD(ADD(MUL(dd, e), MUL(ca3, xa)), MUL(cb3, xb));
             xb = ADD(ADD(MUL(cb0, xb), MUL(cb1, xa)), MUL(cb2, e));
             xa = ADD(MUL(ca0, xa), MUL(ca2, e));
+        } else if (kind == 2) {
+            /* the kernel's general modal loop: a running sum, then the states from the last down */
+            u = MUL(dd, e);
+            for (i64 i = 0; i < nc; i++)
+                u = ADD(u, MUL(zc[i], z[i]));
+            for (i64 i = nc - 1; i > 0; i--)
+                z[i] = ADD(ADD(MUL(za[i], z[i]), MUL(zs[i], z[i - 1])), MUL(zb[i], e));
+            if (nc > 0)
+                z[0] = ADD(MUL(za[0], z[0]), MUL(zb[0], e));
         } else {
             __m256d s03 = ADD(ADD(MUL(zc[0], z[0]), MUL(zc[1], z[1])), ADD(MUL(zc[2], z[2]), MUL(zc[3], z[3])));
             __m256d s47 = ADD(ADD(MUL(zc[4], z[4]), MUL(zc[5], z[5])), ADD(MUL(zc[6], z[6]), MUL(zc[7], z[7])));
@@ -600,14 +614,16 @@ PERIODS4(periods4_1s, 0, 0)
 PERIODS4(periods4_2s, 1, 0)
 PERIODS4(periods4_1m, 0, 1)
 PERIODS4(periods4_2m, 1, 1)
+PERIODS4(periods4_1g, 0, 2)
+PERIODS4(periods4_2g, 1, 2)
 
 static void periods4(const Plant *P, const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, i64 mask,
                      double *a_itae, double *yb, double out[4][8])
 {
-    if (P->two)
-        (P->mid ? periods4_2m : periods4_2s)(P, S, ctl, ysx, uc, mask, a_itae, yb, out);
-    else
-        (P->mid ? periods4_1m : periods4_1s)(P, S, ctl, ysx, uc, mask, a_itae, yb, out);
+    static void (*const fn[2][3])(const Plant *, const Sched4 *, const double *const[4], double *, double *, i64,
+                                  double *, double *, double[4][8]) = {{periods4_1s, periods4_1m, periods4_1g},
+                                                                      {periods4_2s, periods4_2m, periods4_2g}};
+    fn[P->two ? 1 : 0][P->mid](P, S, ctl, ysx, uc, mask, a_itae, yb, out);
 }
 
 /* ---------------------------------------------------------------------------------- the run */
@@ -624,7 +640,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
                      double *metrics, i64 *counts)
 {
     Plant P;
-    P.m = ip[0]; P.K = ip[1]; P.d = ip[2]; P.two = ip[3]; P.mid = ip[4]; P.isco_applied = ip[5];
+    P.m = ip[0]; P.K = ip[1]; P.d = ip[2]; P.two = ip[3]; P.mid = ip[4]; P.isco_applied = ip[5]; P.nc = ip[16];
     Path sc = {ip[6], ip[7], ip[8], ip[9], ip[10], sc_q, sc_tr};
     Path ca = {ip[11], ip[12], ip[13], ip[14], ip[15], ca_q, ca_tr};
     P.h = dp[0]; P.Ts = dp[1]; P.r = dp[2]; P.y_bound = dp[3]; P.penalty = dp[4];
@@ -682,7 +698,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
             i64 pos = g + j < n_lanes ? g + j : n_lanes - 1; /* a short last group repeats its last lane */
             lane[j] = lanes[pos];
             seed[j] = seeds[lane[j]];
-            cl[j] = ctl + 40 * cidx[lane[j]];
+            cl[j] = ctl + CTL_ROW * cidx[lane[j]];
         }
         const Sched4 *prev = &pool[cur];
         if (!(prev->valid && prev->seed[0] == seed[0] && prev->seed[1] == seed[1] && prev->seed[2] == seed[2]

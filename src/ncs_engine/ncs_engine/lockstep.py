@@ -1,10 +1,10 @@
 """The lock-step kernel (``lockstep.c``): four lanes per AVX2 vector for the paper's common case.
 
 It is an accelerator, not a second model: :func:`run` computes exactly what the numba kernel
-(:mod:`ncs_engine.kernel`) computes, bit for bit, for the batches :func:`accepts` admits (a modal
-plant of one or two states whose modes have equilibria, a PID or diagonal FOPID controller, TSO
-buffers on both paths, no load disturbance, J only, nothing recorded); ``tests/test_lockstep.py``
-checks the equality. Anything else, or a machine without a C compiler or AVX2, runs on the numba
+(:mod:`ncs_engine.kernel`) computes, bit for bit, for the batches :func:`accepts` admits (a
+modal plant of one or two states whose modes have equilibria, modal controllers of up to twelve
+states, TSO buffers on both paths, no load disturbance, J only, nothing recorded);
+``tests/test_lockstep.py`` checks the equality. Anything else, or a machine without a C compiler or AVX2, runs on the numba
 kernel, with the same results.
 
 The C source is compiled on first use with the system's C compiler (``$CC`` or ``cc``) and
@@ -112,13 +112,24 @@ def library() -> ctypes.CDLL | None:
     return None
 
 
-def controller_rows(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarray) -> np.ndarray | None:
-    """Each controller as the kernel's 40 numbers (D, diagonal, B, C padded to 12, A[1, 0]), or
-    None if one of them is neither of at most two states nor diagonal of at most twelve."""
+#: Numbers per controller in the kernel's table (lockstep.c, CTL_ROW).
+CTL_ROW = 50
+#: Controller kinds, as the numba kernel's period loop distinguishes them.
+SMALL, DIAGONAL, BIDIAGONAL = 0, 1, 2
+
+
+def controller_rows(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray,
+                    Dd: np.ndarray) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Each (modal, lower bidiagonal) controller as the kernel's :data:`CTL_ROW` numbers (D, the
+    diagonal, B and C padded to 12, A[1, 0], the subdiagonal padded to 12) and its kind: every
+    one :data:`SMALL` when the batch's controllers have at most two states, else
+    :data:`DIAGONAL` or :data:`BIDIAGONAL` each (the numba kernel's three loops, whose sums run in
+    different orders), and the batch's number of controller states. None if they have more than
+    twelve states."""
     n_ctl, nc = Bd.shape
     if nc > 12:
         return None
-    rows = np.zeros((n_ctl, 40))
+    rows = np.zeros((n_ctl, CTL_ROW))
     rows[:, 0] = Dd
     idx = np.arange(nc)
     rows[:, 1:1 + nc] = Ad[:, idx, idx]
@@ -126,13 +137,11 @@ def controller_rows(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarr
     rows[:, 25:25 + nc] = Cd
     if nc > 1:
         rows[:, 37] = Ad[:, 1, 0]
-    sub = Ad.copy()
-    sub[:, idx, idx] = 0.0
-    if nc > 2 and np.any(sub != 0.0):
-        return None  # not diagonal: the numba kernel's general loop
-    if nc == 2 and np.any(Ad[:, 0, 1] != 0.0):
-        return None  # not lower bidiagonal
-    return rows
+        rows[:, 39:38 + nc] = Ad[:, idx[1:], idx[:-1]]
+    if nc <= 2:
+        return rows, np.full(n_ctl, SMALL), nc
+    diagonal = np.all(rows[:, 39:38 + nc] == 0.0, axis=1)
+    return rows, np.where(diagonal, DIAGONAL, BIDIAGONAL), nc
 
 
 def accepts(plant, pr, grid, sc, ca, dist_tick: int, full: bool, record: bool, c_modal: np.ndarray) -> bool:
@@ -144,16 +153,28 @@ def accepts(plant, pr, grid, sc, ca, dist_tick: int, full: bool, record: bool, c
 
 
 def run(plant, pr, grid, sc, ca, loop, seeds: np.ndarray, by_seed: np.ndarray, cidx: np.ndarray,
-        ctl_rows: np.ndarray, mid: bool, threads: int, metrics: np.ndarray, counts: np.ndarray) -> None:
-    """Run every lane on the lock-step kernel; fills ``metrics`` (L x 8) and ``counts`` (L x 2 x 5)."""
+        controllers: tuple[np.ndarray, np.ndarray, int], threads: int, metrics: np.ndarray,
+        counts: np.ndarray) -> None:
+    """Run every lane on the lock-step kernel; fills ``metrics`` (L x 8) and ``counts`` (L x 2 x 5).
+
+    ``controllers`` is :func:`controller_rows`' answer; lanes of each kind run in their own
+    groups of four, in seed order (so that lanes of one seed share a drawn schedule)."""
+    ctl_rows, kinds, nc = controllers
+    lane_kind = kinds[cidx]
+    for kind in np.unique(lane_kind):
+        _run_kind(plant, pr, grid, sc, ca, loop, seeds, by_seed[lane_kind[by_seed] == kind], cidx, ctl_rows,
+                  int(kind), nc, threads, metrics, counts)
+
+
+def _run_kind(plant, pr, grid, sc, ca, loop, seeds, by_seed, cidx, ctl_rows, kind, nc, threads, metrics, counts):
     lib = library()
     assert lib is not None
     m, K = grid.m, grid.n_samples
     nx = pr.Pm.shape[0]
     c = loop.cost
-    ip = np.array([m, K, plant.d, nx == 2, mid, c.isco_signal == "applied",
+    ip = np.array([m, K, plant.d, nx == 2, kind, c.isco_signal == "applied",
                    sc.drop_threshold, sc.stream, sc.exclusive, sc.qtable.shape[0] - 1, sc.trace.shape[0],
-                   ca.drop_threshold, ca.stream, ca.exclusive, ca.qtable.shape[0] - 1, ca.trace.shape[0]],
+                   ca.drop_threshold, ca.stream, ca.exclusive, ca.qtable.shape[0] - 1, ca.trace.shape[0], nc],
                   dtype=np.int64)
     dp = np.array([grid.h, grid.Ts, float(loop.setpoint), c.divergence_bound, c.penalty, c.w1, c.w2,
                    float(plant.D), pr.W0ab, pr.W1ab])
