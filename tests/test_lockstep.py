@@ -13,9 +13,11 @@ import sys
 import numpy as np
 import pytest
 
+from ncs_core import TimeGrid
 from ncs_engine import LoopSpec, lockstep, simulate
 from ncs_engine import engine as eng
 from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, Uniform
+from ncs_plant import TransferFunction
 
 from test_engine import CASES, FOPID_P1, PID_P1
 
@@ -29,6 +31,11 @@ MORE = {
     "P1-gamma-delays": (LoopSpec.paper("P1").replace(
         network=NetworkSpec.symmetric(ChannelSpec(Gamma(2.0, 0.02, 0.0, 0.1), 0.05))), FOPID_P1),
     "P2-pid-diverging": (LoopSpec.paper("P2"), [0.4, 0.1, 1.0]),
+    "P1-other-grid": (LoopSpec.paper("P1").replace(grid=TimeGrid(0.02, 0.0005, 12.0)), PID_P1),
+    "biproper-plant": (LoopSpec.paper("P1").replace(plant=TransferFunction([0.5, 1.0], [1.0, 1.0], 0.2)),
+                       [0.5, 0.5, 0.0]),  # D != 0
+    "biproper-two-states": (LoopSpec.paper("P1").replace(
+        plant=TransferFunction([0.3, 0.5, 1.0], [1.0, 3.0, 2.0], 0.1)), [0.8, 0.6, 0.05]),
 }
 ALL = {**CASES, **MORE}
 SEEDS = np.array([0, 1, 2, 3, 5, 8, 13, 2**40 + 3, *range(100, 113)])  # 21: a short last group of four
