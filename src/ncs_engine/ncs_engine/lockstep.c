@@ -380,7 +380,8 @@ static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, 
 
 /* ----------------------------------------------------------------------- the plant constants */
 typedef struct {
-    i64 m, K, d, two, mid, isco_applied, nc; /* mid: 0 small, 1 diagonal, 2 lower bidiagonal */
+    i64 m, K, d, two, kind, isco_applied, nc; /* kind of controller: 0 at most two states, 1 diagonal,
+                                               * 2 lower bidiagonal; nc: states (padded) */
     double h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab;
     double c[2], cp0[2], mp[2], xq[2], w0[2], w1p[2], pm[2], sab[2];
     const double *CYab, *CYoff, *CP, *rows; /* rows: (m+1) x 8 */
@@ -439,10 +440,11 @@ static void rare_period(const Plant *P, const i64 *ovt, i64 *p_ov, i64 k, const 
 
 static inline __m256d vabs(__m256d v) { return _mm256_andnot_pd(_mm256_set1_pd(-0.0), v); }
 
-/* four lanes through every sampling period; ctl[j] -> CTL_ROW doubles */
-static inline __attribute__((always_inline)) void periods4_body(const Plant *P, const int two, const int kind,
-                                                                const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, i64 mask,
-                     double *a_itae /* 4 x m */, double *yb, double out[4][8])
+/* four lanes through every sampling period (two: a second plant state; kind: the controller's);
+ * ctl[j]: lane j's CTL_ROW numbers; out[j]: t_div, ua, x0, x1, s_isco, s_itae_lin */
+static inline __attribute__((always_inline)) void periods4_body(
+    const Plant *P, const int two, const int kind, const Sched4 *S, const double *const ctl[4], double *ysx,
+    double *uc, i64 mask, double *a_itae /* 4 x m */, double *yb, double out[4][8])
 {
     const i64 m = P->m, K = P->K;
     const double mm1 = 0.5 * (double)m * (double)(m - 1);
@@ -623,15 +625,16 @@ static void periods4(const Plant *P, const Sched4 *S, const double *const ctl[4]
     static void (*const fn[2][3])(const Plant *, const Sched4 *, const double *const[4], double *, double *, i64,
                                   double *, double *, double[4][8]) = {{periods4_1s, periods4_1m, periods4_1g},
                                                                       {periods4_2s, periods4_2m, periods4_2g}};
-    fn[P->two ? 1 : 0][P->mid](P, S, ctl, ysx, uc, mask, a_itae, yb, out);
+    fn[P->two ? 1 : 0][P->kind](P, S, ctl, ysx, uc, mask, a_itae, yb, out);
 }
 
 /* ---------------------------------------------------------------------------------- the run */
-/* ip: m, K, d, two, mid, isco_applied, sc: thr, stream, exclusive, n_q, n_tr, ca: the same
+/* ip: m, K, d, two, kind, isco_applied, sc: thr, stream, exclusive, n_q, n_tr, ca: the same, nc
  * dp: h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab
  * sp: 2 x 8 per plant state: C, CP[0], MP, Xeq, W0P, W1P, Phi^m, Sab_m
  * CP: m x 2 (second column zero for one state); rows: (m+1) x 8: CYoff[o, 0], Moff, W0off,
- * W1off, Send[o, 0], Send[o, 1], 0, 0; ctl: n_ctl x 40; lanes: the lanes to run, by seed.
+ * W1off, Send[o, 0], Send[o, 1], 0, 0; ctl: n_ctl x CTL_ROW; lanes: the lanes to run, by seed,
+ * all of controller kind ip[4].
  * Returns 0, or -1 if memory ran out. */
 int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 *cidx, const i64 *ip,
                      const double *dp, const double *sp, const double *CYab, const double *CYoff,
@@ -640,7 +643,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
                      double *metrics, i64 *counts)
 {
     Plant P;
-    P.m = ip[0]; P.K = ip[1]; P.d = ip[2]; P.two = ip[3]; P.mid = ip[4]; P.isco_applied = ip[5]; P.nc = ip[16];
+    P.m = ip[0]; P.K = ip[1]; P.d = ip[2]; P.two = ip[3]; P.kind = ip[4]; P.isco_applied = ip[5]; P.nc = ip[16];
     Path sc = {ip[6], ip[7], ip[8], ip[9], ip[10], sc_q, sc_tr};
     Path ca = {ip[11], ip[12], ip[13], ip[14], ip[15], ca_q, ca_tr};
     P.h = dp[0]; P.Ts = dp[1]; P.r = dp[2]; P.y_bound = dp[3]; P.penalty = dp[4];
