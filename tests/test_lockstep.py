@@ -31,6 +31,8 @@ MORE = {
     "P1-gamma-delays": (LoopSpec.paper("P1").replace(
         network=NetworkSpec.symmetric(ChannelSpec(Gamma(2.0, 0.02, 0.0, 0.1), 0.05))), FOPID_P1),
     "P2-pid-diverging": (LoopSpec.paper("P2"), [0.4, 0.1, 1.0]),
+    "P1-sensor-path-loses-everything": (LoopSpec.paper("P1").replace(network=NetworkSpec(
+        ChannelSpec(Uniform(0.0, 0.1), 1.0), ChannelSpec(Uniform(0.0, 0.05), 0.0))), PID_P1),
     "P1-other-grid": (LoopSpec.paper("P1").replace(grid=TimeGrid(0.02, 0.0005, 12.0)), PID_P1),
     "biproper-plant": (LoopSpec.paper("P1").replace(plant=TransferFunction([0.5, 1.0], [1.0, 1.0], 0.2)),
                        [0.5, 0.5, 0.0]),  # D != 0
