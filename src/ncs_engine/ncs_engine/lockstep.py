@@ -48,8 +48,12 @@ def cache_dirs() -> list[Path]:
     else ``__pycache__`` beside the source, else ``$XDG_CACHE_HOME/ncs-testbed``."""
     if os.environ.get("NCS_LOCKSTEP_CACHE"):
         return [Path(os.environ["NCS_LOCKSTEP_CACHE"])]
-    xdg = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "ncs-testbed"
-    return [SOURCE.parent / "__pycache__", xdg]
+    dirs = [SOURCE.parent / "__pycache__"]
+    try:
+        dirs.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ncs-testbed")
+    except RuntimeError:  # no home directory: only the folder beside the source
+        pass
+    return dirs
 
 
 def _compiler() -> tuple[str, str] | None:
