@@ -26,6 +26,10 @@ The common case (one or two modal plant states, a modal controller, J only) runs
 Lanes never mix: lane ``i``'s arithmetic is the same whatever chunk or thread it runs in, so a
 seed gives the same trajectory bit for bit whatever the batch. A lane that diverges stops there
 (its cost is the divergence penalty).
+
+For the common case, :mod:`ncs_engine.lockstep` runs the same operations in C, four lanes per
+vector, with the same numbers bit for bit; a change here must be made there too
+(``tests/test_lockstep.py`` compares the two).
 """
 from __future__ import annotations
 
