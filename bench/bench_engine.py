@@ -22,7 +22,6 @@ import numba
 import numpy as np
 
 from ncs_engine import LoopSpec, lockstep, simulate
-from ncs_engine import engine as eng
 from ncs_engine.reference import simulate_reference
 from ncs_netem import path_arrays
 from ncs_netem.channel import packet_arrivals, receiver_events
@@ -58,24 +57,12 @@ def _schedules(n, K, m, h, thr, q, tr):
 def fresh_process_time(env_extra: dict, lockstep: bool) -> float:
     """Seconds to import the engine and run one P1 episode batch in a new process (one-off costs)."""
     code = ("import time; t0=time.perf_counter(); from ncs_engine import LoopSpec, simulate; "
-            "from ncs_engine import engine as e; import functools; "
-            f"e.run_prepared = functools.partial(e.run_prepared, use_lockstep={lockstep}); "
-            "simulate(LoopSpec.paper('P1'), [2.6, 1.3, 0.05], [0], full_metrics=False); "
+            f"simulate(LoopSpec.paper('P1'), [2.6, 1.3, 0.05], [0], full_metrics=False, use_lockstep={lockstep}); "
             "print(time.perf_counter()-t0)")
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, **{k: v.format(tmp=d) for k, v in env_extra.items()})
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
-
-
-RUN_PREPARED = eng.run_prepared
-
-
-def kernel_switch(use: bool):
-    """simulate() on the numba kernel only (False) or with the lock-step kernel where it applies."""
-    def run(*args, **kw):
-        return RUN_PREPARED(*args, **{**kw, "use_lockstep": use})
-    return run
 
 
 def main() -> None:
@@ -89,9 +76,7 @@ def main() -> None:
     has_c = lockstep.library() is not None
     kernels = (("lock-step C", True), ("numba", False)) if has_c else (("numba", False),)
     for _, use in kernels:  # warm both (build and cache load)
-        eng.run_prepared = kernel_switch(use)
-        simulate(loop, PID, seeds[:16], full_metrics=False)
-    eng.run_prepared = RUN_PREPARED
+        simulate(loop, PID, seeds[:16], full_metrics=False, use_lockstep=use)
     threads = numba.get_num_threads()
     rng = np.random.default_rng(0)
     shapes = {}
@@ -101,18 +86,18 @@ def main() -> None:
     rows = []
     # kernels alternate within each row, so that both see the same state of the machine
     for name, (x, X, S) in shapes.items():
-        for label, fn, n in (("J only", lambda x=x: simulate(loop, x, seeds, full_metrics=False), L),
-                             ("tuning shape", lambda X=X, S=S: simulate(loop, X, S, full_metrics=False), 200),
-                             ("all metrics", lambda x=x: simulate(loop, x, seeds, full_metrics=True), L)):
+        for label, fn, n in (("J only", lambda u, x=x: simulate(loop, x, seeds, full_metrics=False, use_lockstep=u), L),
+                             ("tuning shape", lambda u, X=X, S=S: simulate(loop, X, S, full_metrics=False, use_lockstep=u),
+                              200),
+                             ("all metrics", lambda u, x=x: simulate(loop, x, seeds, full_metrics=True, use_lockstep=u),
+                              L)):
             r = {}
             for kname, use in kernels:
-                eng.run_prepared = kernel_switch(use)
                 numba.set_num_threads(1)
-                r1 = rate(fn, n, a.repeat)
+                r1 = rate(lambda: fn(use), n, a.repeat)
                 numba.set_num_threads(threads)
-                rn = rate(fn, n, a.repeat)
+                rn = rate(lambda: fn(use), n, a.repeat)
                 r[kname] = (r1, rn)
-            eng.run_prepared = RUN_PREPARED
             rows.append((name, label, r))
     sc, _ = path_arrays(loop.network)
     g = loop.grid

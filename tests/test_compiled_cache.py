@@ -64,7 +64,7 @@ def test_every_cross_file_caller_is_listed():
             c = todo.pop()
             if c not in closure:
                 closure.add(c)
-                todo.extend(_compiled_modules().get(c, ()))
+                todo.extend(cached.get(c, ()))
         assert closure <= set(compiled.CALLEES.get(caller, ())), (caller, sorted(closure))
 
 

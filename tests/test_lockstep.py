@@ -44,12 +44,7 @@ SEEDS = np.array([0, 1, 2, 3, 5, 8, 13, 2**40 + 3, *range(100, 113)])  # 21: a s
 
 
 def run(loop, x, seeds, use):
-    orig = eng.run_prepared
-    try:
-        eng.run_prepared = lambda *a, **k: orig(*a, **{**k, "use_lockstep": use})
-        return simulate(loop, x, seeds, full_metrics=False)
-    finally:
-        eng.run_prepared = orig
+    return simulate(loop, x, seeds, full_metrics=False, use_lockstep=use)
 
 
 def takes_lockstep(loop, x) -> bool:

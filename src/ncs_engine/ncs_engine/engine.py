@@ -90,7 +90,7 @@ def pack_controllers(ctrls: list[DiscreteController]) -> tuple[np.ndarray, ...]:
 
 
 def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | Iterable[int] = 0,
-             record: bool = False, full_metrics: bool = True) -> EpisodeBatch:
+             record: bool = False, full_metrics: bool = True, use_lockstep: bool = True) -> EpisodeBatch:
     """Run one episode per (params row, seed) on the compiled kernel.
 
     Parameters
@@ -104,6 +104,9 @@ def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | 
         Keep y, u and the applied u at every sampling instant (memory: 3 x 8 x L x T/Ts bytes).
     full_metrics : bool
         Also integrate IAE, ISE, ITSE and ISTES (J needs only ITAE and ISCO; tuning turns this off).
+    use_lockstep : bool
+        Let the lock-step C kernel (:mod:`ncs_engine.lockstep`) run the batch where it applies;
+        False keeps it on the numba kernel. The numbers are the same either way.
     """
     if not isinstance(loop, LoopSpec):
         raise v.NCSTypeError("loop", "a LoopSpec", loop)
@@ -117,7 +120,7 @@ def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | 
     rows, cidx = np.unique(p, axis=0, return_inverse=True)
     ctrls = controllers_for(loop, rows)
     return run_prepared(loop, p, s, ctrls, np.ascontiguousarray(cidx.reshape(-1), dtype=np.int64),
-                        record, full_metrics)
+                        record, full_metrics, use_lockstep)
 
 
 def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[DiscreteController],
@@ -125,8 +128,7 @@ def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[Discr
                  use_lockstep: bool = True) -> EpisodeBatch:
     """Run lanes whose controller is ``ctrls[cidx[lane]]`` (see :func:`simulate`).
 
-    ``use_lockstep=False`` keeps the batch on the numba kernel even where the lock-step kernel
-    (:mod:`ncs_engine.lockstep`, the same results) would take it.
+    ``use_lockstep``: as in :func:`simulate`.
     """
     plant = _plant(loop)
     g = loop.grid
@@ -142,9 +144,10 @@ def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[Discr
     c = loop.cost
     pr = _period(loop)
     by_seed = np.argsort(s, kind="stable")  # lanes of one seed share its drawn schedule
-    if use_lockstep and lockstep.accepts(plant, pr, g, sc, ca, loop.disturbance_tick, full_metrics, record, cmodal):
+    if (use_lockstep and lockstep.library() is not None
+            and lockstep.accepts(plant, pr, g, sc, ca, loop.disturbance_tick, full_metrics, record, cmodal)):
         ctl = lockstep.controller_rows(Ad, Bd, Cd, Dd)
-        if ctl is not None and lockstep.library() is not None:
+        if ctl is not None:
             lockstep.run(plant, pr, g, sc, ca, loop, s, by_seed, cidx, ctl, numba.get_num_threads(), metrics, counts)
             return EpisodeBatch(loop, p, s, metrics, counts)
     run_lanes(s, by_seed, pr.Pm, pr.CP, pr.CYab, pr.CYoff, pr.Sab_m, pr.Send, plant.C, plant.D, plant.d, plant.modal,

@@ -448,6 +448,8 @@ static inline __attribute__((always_inline)) void periods4_body(
 {
     const i64 m = P->m, K = P->K;
     const double mm1 = 0.5 * (double)m * (double)(m - 1);
+    /* dist_on stays 0 (no disturbance here), yet vp = ua + dist_on is formed as the numba kernel
+     * forms it: ua + 0.0 turns -0.0 into +0.0 */
     __m256d x0 = _mm256_setzero_pd(), x1 = x0, ua = x0, si = x0, sl = x0, dist_on = x0;
     __m256d xa = x0, xb = x0;
     __m256d z[NZ], za[NZ], zb[NZ], zc[NZ];
@@ -608,10 +610,10 @@ static inline __attribute__((always_inline)) void periods4_body(
 }
 
 /* the period loop specialised, so that each variant keeps only its own state in registers */
-#define PERIODS4(NAME, TWO, MID) \
+#define PERIODS4(NAME, TWO, KIND) \
     static void NAME(const Plant *P, const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, \
                      i64 mask, double *a_itae, double *yb, double out[4][8]) \
-    { periods4_body(P, TWO, MID, S, ctl, ysx, uc, mask, a_itae, yb, out); }
+    { periods4_body(P, TWO, KIND, S, ctl, ysx, uc, mask, a_itae, yb, out); }
 PERIODS4(periods4_1s, 0, 0)
 PERIODS4(periods4_2s, 1, 0)
 PERIODS4(periods4_1m, 0, 1)
