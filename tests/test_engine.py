@@ -8,7 +8,8 @@ import pytest
 from ncs_controller import OustaloupOptions
 from ncs_core import TimeGrid
 from ncs_core.errors import NCSValueError
-from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, simulate
+from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, as_params, simulate
+from ncs_engine.engine import unique_rows
 from ncs_engine.reference import simulate_reference
 from ncs_netem import ChannelSpec, Gamma, NetworkSpec, Trace
 
@@ -97,6 +98,28 @@ def test_same_seed_same_trajectory_whatever_the_batch():
     finally:
         numba.set_num_threads(old)
     assert np.array_equal(one_thread.metrics, full.metrics)
+
+
+@pytest.mark.parametrize("rows,repeat", [(1, 400), (20, 10), (37, 3), (200, 1)],
+                         ids=["one-row", "tuning-shape", "odd", "all-distinct"])
+def test_unique_rows_is_numpys_unique(rows, repeat):
+    rng = np.random.default_rng(rows)
+    distinct = np.round(rng.random((rows, 5)), 1)  # rounding makes rows that share columns
+    p = rng.permutation(np.repeat(distinct, repeat, axis=0))
+    got, inverse = unique_rows(p)
+    want, want_inverse = np.unique(p, axis=0, return_inverse=True)
+    assert np.array_equal(got, want) and np.array_equal(inverse, want_inverse.reshape(-1))
+    assert np.array_equal(got[inverse], p)
+
+
+def test_negative_zero_gain_is_zero_whatever_the_batch():
+    loop = LoopSpec.paper("P1").replace(grid=SHORT)
+    neg = [2.5, 1.3, -0.0]
+    alone = simulate(loop, neg, 3)
+    with_zero = simulate(loop, [[2.5, 1.3, 0.0], neg], [3, 3])
+    assert np.array_equal(with_zero.metrics[1], alone.metrics[0])
+    assert np.array_equal(with_zero.metrics[0], alone.metrics[0])
+    assert not np.signbit(as_params(neg)).any()
 
 
 def test_j_converges_as_the_plant_grid_is_refined():

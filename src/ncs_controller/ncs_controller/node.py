@@ -73,7 +73,7 @@ class ControllerNode(Node):
             if v.size not in (1, L):
                 raise ValueError(f"{name}: expected 1 or {L} values (one per lane), got {v.size}")
             cols.append(np.broadcast_to(v, (L,)))
-        return np.stack(cols, axis=1)
+        return np.stack(cols, axis=1) + 0.0  # -0.0 as 0.0, as the engine takes it (ncs_engine.as_params)
 
     def on_episode(self, msg) -> None:
         ep = episode_of(msg)

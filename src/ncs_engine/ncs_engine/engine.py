@@ -43,7 +43,21 @@ def as_params(params: Sequence[float] | np.ndarray, n: int | None = None) -> np.
         p = np.repeat(p, n, axis=0)
     if not np.all(np.isfinite(p)):
         raise NCSValueError("params", "finite gains and orders", p[~np.all(np.isfinite(p), axis=1)][0].tolist())
-    return p
+    # -0.0 becomes 0.0: rows that compare equal get one controller, whatever else is in the batch
+    return p + 0.0
+
+
+def unique_rows(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(p, axis=0, return_inverse=True)`` for a 2-D float array without NaN, in a
+    tenth of its time: the distinct rows in lexicographic order and each row's index among them."""
+    order = np.lexsort(p.T[::-1])
+    sp = p[order]
+    new = np.empty(sp.shape[0], np.bool_)
+    new[:1] = True
+    new[1:] = np.any(sp[1:] != sp[:-1], axis=1)
+    inverse = np.empty(p.shape[0], np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return sp[new], inverse
 
 
 def as_seeds(seeds: int | Iterable[int] | np.ndarray) -> np.ndarray:
@@ -117,10 +131,9 @@ def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | 
     if p.shape[0] != s.size:
         raise NCSValueError("seeds", f"one seed per parameter row ({p.shape[0]})", f"{s.size} seeds")
     # lanes with the same gains (the seeds of one candidate) share one discretised controller
-    rows, cidx = np.unique(p, axis=0, return_inverse=True)
+    rows, cidx = unique_rows(p)
     ctrls = controllers_for(loop, rows)
-    return run_prepared(loop, p, s, ctrls, np.ascontiguousarray(cidx.reshape(-1), dtype=np.int64),
-                        record, full_metrics, use_lockstep)
+    return run_prepared(loop, p, s, ctrls, cidx, record, full_metrics, use_lockstep)
 
 
 def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[DiscreteController],

@@ -385,32 +385,54 @@ typedef struct {
     double h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab;
     double c[2], cp0[2], mp[2], xq[2], w0[2], w1p[2], pm[2], sab[2];
     const double *CYab, *CYoff, *CP, *rows; /* rows: (m+1) x 8 */
+    /* the same per-tick constants padded to mp4 (a multiple of 4) ticks, for the lane-by-lane
+     * periods, which run four ticks per vector: CYab, CYoff (m + 1 rows), the two columns of
+     * CP, and the tick numbers 0, 1, ... as doubles */
+    i64 mp4;
+    const double *vCYab, *vCYoff, *vCP0, *vCP1, *vIdx;
 } Plant;
 
-/* the closed-form test failed: integrate the period's ticks (same operations as the kernel) */
+/* the closed-form test failed: integrate the period's ticks (same operations as the kernel, four
+ * ticks per vector) */
 static void ticks_cost(const Plant *P, double *a_itae, double vp, double dv, i64 off, double x0,
                        double x1, double tf0)
 {
-    const i64 m = P->m;
-    for (i64 i = 0; i < m; i++) {
-        double yi = P->CYab[i] * vp + P->CYoff[off * m + i] * dv + P->CP[2 * i] * x0;
+    const i64 n = P->mp4;
+    const __m256d vvp = _mm256_set1_pd(vp), vdv = _mm256_set1_pd(dv), vx0 = _mm256_set1_pd(x0);
+    const __m256d vx1 = _mm256_set1_pd(x1), vtf = _mm256_set1_pd(tf0), h = _mm256_set1_pd(P->h);
+    const __m256d r = _mm256_set1_pd(P->r), neg0 = _mm256_set1_pd(-0.0);
+    const double *cyo = P->vCYoff + off * n;
+    for (i64 i = 0; i < n; i += 4) {
+        __m256d yi = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(P->vCYab + i), vvp),
+                                                 _mm256_mul_pd(_mm256_loadu_pd(cyo + i), vdv)),
+                                   _mm256_mul_pd(_mm256_loadu_pd(P->vCP0 + i), vx0));
         if (P->two)
-            yi += P->CP[2 * i + 1] * x1;
-        a_itae[i] += ((tf0 + (double)i) * P->h) * fabs(P->r - yi);
+            yi = _mm256_add_pd(yi, _mm256_mul_pd(_mm256_loadu_pd(P->vCP1 + i), vx1));
+        const __m256d w = _mm256_mul_pd(_mm256_add_pd(vtf, _mm256_loadu_pd(P->vIdx + i)), h);
+        const __m256d ae = _mm256_andnot_pd(neg0, _mm256_sub_pd(r, yi));
+        _mm256_storeu_pd(a_itae + i, _mm256_add_pd(_mm256_loadu_pd(a_itae + i), _mm256_mul_pd(w, ae)));
     }
 }
 
-/* a period in which more than one command lands: every tick's output, then its cost */
+/* a period in which more than one command lands: every tick's output, then its cost (four ticks
+ * per vector) */
 static void rare_period(const Plant *P, const i64 *ovt, i64 *p_ov, i64 k, const double *uc, i64 mask,
                         double *a_itae, double *yb, double vp, double dv, i64 off, double *ua,
                         double *x0, double *x1, double tf0)
 {
-    const i64 m = P->m;
-    for (i64 i = 0; i < m; i++) {
-        double yi = P->CYab[i] * vp + P->CYoff[off * m + i] * dv + P->CP[2 * i] * *x0;
-        if (P->two)
-            yi += P->CP[2 * i + 1] * *x1;
-        yb[i] = yi;
+    const i64 n = P->mp4;
+    {
+        const __m256d vvp = _mm256_set1_pd(vp), vdv = _mm256_set1_pd(dv), vx0 = _mm256_set1_pd(*x0);
+        const __m256d vx1 = _mm256_set1_pd(*x1);
+        const double *cyo = P->vCYoff + off * n;
+        for (i64 i = 0; i < n; i += 4) {
+            __m256d yi = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(P->vCYab + i), vvp),
+                                                     _mm256_mul_pd(_mm256_loadu_pd(cyo + i), vdv)),
+                                       _mm256_mul_pd(_mm256_loadu_pd(P->vCP0 + i), vx0));
+            if (P->two)
+                yi = _mm256_add_pd(yi, _mm256_mul_pd(_mm256_loadu_pd(P->vCP1 + i), vx1));
+            _mm256_storeu_pd(yb + i, yi);
+        }
     }
     double n0 = P->pm[0] * *x0 + P->sab[0] * vp + P->rows[8 * off + 4] * dv;
     double n1 = P->pm[1] * *x1 + P->sab[1] * vp + P->rows[8 * off + 5] * dv;
@@ -419,14 +441,27 @@ static void rare_period(const Plant *P, const i64 *ovt, i64 *p_ov, i64 k, const 
         double u_new = uc[4 * (ovt[3 * *p_ov + 2] & mask)];
         double dv2 = u_new - *ua;
         *ua = u_new;
-        for (i64 i = o2; i < m; i++)
-            yb[i] += P->CYoff[o2 * m + i] * dv2;
+        const __m256d vdv2 = _mm256_set1_pd(dv2), vo2 = _mm256_set1_pd((double)o2);
+        const double *cyo = P->vCYoff + o2 * n;
+        for (i64 i = 0; i < n; i += 4) {
+            /* ticks from o2 on */
+            const __m256d on = _mm256_cmp_pd(_mm256_loadu_pd(P->vIdx + i), vo2, _CMP_GE_OQ);
+            const __m256d y = _mm256_loadu_pd(yb + i);
+            _mm256_storeu_pd(yb + i, _mm256_blendv_pd(y, _mm256_add_pd(y, _mm256_mul_pd(_mm256_loadu_pd(cyo + i), vdv2)), on));
+        }
         n0 += P->rows[8 * o2 + 4] * dv2;
         n1 += P->rows[8 * o2 + 5] * dv2;
         (*p_ov)++;
     }
-    for (i64 i = 0; i < m; i++)
-        a_itae[i] += ((tf0 + (double)i) * P->h) * fabs(P->r - yb[i]);
+    {
+        const __m256d vtf = _mm256_set1_pd(tf0), h = _mm256_set1_pd(P->h);
+        const __m256d r = _mm256_set1_pd(P->r), neg0 = _mm256_set1_pd(-0.0);
+        for (i64 i = 0; i < n; i += 4) {
+            const __m256d w = _mm256_mul_pd(_mm256_add_pd(vtf, _mm256_loadu_pd(P->vIdx + i)), h);
+            const __m256d ae = _mm256_andnot_pd(neg0, _mm256_sub_pd(r, _mm256_loadu_pd(yb + i)));
+            _mm256_storeu_pd(a_itae + i, _mm256_add_pd(_mm256_loadu_pd(a_itae + i), _mm256_mul_pd(w, ae)));
+        }
+    }
     *x0 = n0;
     *x1 = n1;
 }
@@ -575,23 +610,27 @@ static inline __attribute__((always_inline)) void periods4_body(
             nx1 = ADD(ADD(MUL(pm_1, x1), MUL(sab_1, vp)), MUL(g5, dv));
         const __m256d nx0 = ADD(ADD(MUL(pm_0, x0), MUL(sab_0, vp)), MUL(g4, dv));
         if ((rmask & alive) | ticks) {
-            double vx0[4], vx1[4], vua[4], vvp[4], vdv[4], n0[4], n1[4];
-            ST(vx0, x0); ST(vx1, x1); ST(vua, ua); ST(vvp, vpa); ST(vdv, dv); ST(n0, nx0); ST(n1, nx1);
+            /* lane by lane; a lane's new state goes back into the vectors by a blend (a vector
+             * loaded from scalar stores would stall) */
+            double vx0[4], vx1[4], vua[4], vvp[4], vdv[4];
+            ST(vx0, x0); ST(vx1, x1); ST(vua, ua); ST(vvp, vpa); ST(vdv, dv);
+            x0 = nx0;
+            x1 = nx1;
             for (int j = 0; j < 4; j++) {
                 if (ticks >> j & 1)
-                    ticks_cost(P, a_itae + j * m, vvp[j], vdv[j], off[j], vx0[j], vx1[j], tf0);
+                    ticks_cost(P, a_itae + j * P->mp4, vvp[j], vdv[j], off[j], vx0[j], vx1[j], tf0);
                 if ((rmask & alive) >> j & 1) {
                     double a = vua[j], b0 = vx0[j], b1 = vx1[j];
-                    rare_period(P, S->ovt[j], &p_ov[j], k, uc + j, mask, a_itae + j * m, yb, vvp[j], vdv[j], off[j],
+                    rare_period(P, S->ovt[j], &p_ov[j], k, uc + j, mask, a_itae + j * P->mp4, yb, vvp[j], vdv[j], off[j],
                                 &a, &b0, &b1, tf0);
-                    vua[j] = a;
-                    n0[j] = b0;
-                    n1[j] = two ? b1 : vx1[j];
+                    const __m256d lane = _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_setr_epi64x(0, 1, 2, 3),
+                                                                                _mm256_set1_epi64x(j)));
+                    ua = _mm256_blendv_pd(ua, SET1(a), lane);
+                    x0 = _mm256_blendv_pd(x0, SET1(b0), lane);
+                    if (two)
+                        x1 = _mm256_blendv_pd(x1, SET1(b1), lane);
                 }
             }
-            ua = LD(vua);
-            x0 = LD(n0);
-            x1 = LD(n1);
         } else {
             x0 = nx0;
             x1 = nx1;
@@ -664,7 +703,9 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
     const size_t n_mem = 2 * 4 * per_lane + 8 * (size_t)K; /* + the keys of both paths */
     i64 *mem = malloc(sizeof(i64) * n_mem);
     int32_t *mem32 = malloc(sizeof(int32_t) * 2 * n32);
-    double *fmem = malloc(sizeof(double) * (size_t)(4 * (K + 2) + 4 * K + 4 * m + m));
+    const i64 mp4 = (m + 3) / 4 * 4;
+    /* ysx, uc, a_itae (4 x mp4), yb (mp4), and the padded tick constants */
+    double *fmem = malloc(sizeof(double) * (size_t)(4 * (K + 2) + 4 * K + 4 * mp4 + mp4 + (m + 5) * mp4));
     if (!mem || !mem32 || !fmem) {
         free(mem);
         free(mem32);
@@ -694,7 +735,24 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
     i64 *keys4 = w; w += 8 * K;
     if ((size_t)(w - mem) != n_mem || (size_t)(w32 - mem32) > 2 * n32)
         abort(); /* the layout above and the sizes disagree: a bug, not bad input */
-    double *ysx = fmem, *uc = fmem + 4 * (K + 2), *a_itae = uc + 4 * K, *yb = a_itae + 4 * m;
+    double *ysx = fmem, *uc = fmem + 4 * (K + 2), *a_itae = uc + 4 * K, *yb = a_itae + 4 * mp4;
+    {
+        double *v = yb + mp4;
+        memset(v, 0, sizeof(double) * (size_t)((m + 5) * mp4));
+        P.mp4 = mp4;
+        P.vCYab = v; P.vCP0 = v + mp4; P.vCP1 = v + 2 * mp4; P.vIdx = v + 3 * mp4; P.vCYoff = v + 4 * mp4;
+        for (i64 i = 0; i < mp4; i++) {
+            v[3 * mp4 + i] = (double)i;
+            if (i < m) {
+                v[i] = CYab[i];
+                v[mp4 + i] = CP[2 * i];
+                v[2 * mp4 + i] = CP[2 * i + 1];
+            }
+        }
+        for (i64 o = 0; o <= m; o++)
+            for (i64 i = 0; i < m; i++)
+                v[(4 + o) * mp4 + i] = CYoff[o * m + i];
+    }
     int cur = 1;
     for (i64 g = 0; g < n_lanes; g += 4) {
         const double *cl[4];
@@ -712,7 +770,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
             schedule4(seed, &sc, &ca, m, K, P.d, P.h, (int)P.isco_applied, keys4, order, &pool[cur]);
         }
         const Sched4 *S = &pool[cur];
-        memset(a_itae, 0, sizeof(double) * (size_t)(4 * m));
+        memset(a_itae, 0, sizeof(double) * (size_t)(4 * mp4));
         double out[4][8];
         /* the measurements and commands as rings of RING periods where no period reads further
          * back (and the applied-signal ISCO, which reads every command, is not asked for) */
@@ -738,7 +796,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
                 const double eN = P.r - y;
                 double s_itae = out[j][5] * P.h;
                 for (i64 i = 0; i < m; i++)
-                    s_itae += a_itae[j * m + i];
+                    s_itae += a_itae[j * mp4 + i];
                 const double itae = P.h * (s_itae + 0.5 * TN * fabs(eN));
                 double isco;
                 if (P.isco_applied) {
