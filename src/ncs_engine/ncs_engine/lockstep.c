@@ -13,11 +13,13 @@
  * buffers on both paths, no load disturbance, J only, nothing recorded. Anything else runs on
  * the numba kernel.
  *
- * Per lane: the network schedule of each path is drawn and turned into receiver events
- * (scalar, one lane at a time; a lane with the seed of the lane before it reuses its schedule),
- * then four lanes step through the sampling periods together. A period in which more than one
+ * Per group of four lanes: each path's packets are drawn for the four lanes at once (as vectors
+ * where the delay law is uniform or constant, else lane by lane), both receivers' TSO scans run
+ * four lanes per vector, the schedule rows are filled lane by lane (a group with the seeds of
+ * the group before it reuses its schedules), then the four lanes step through the sampling
+ * periods together. A period in which more than one
  * command lands, or whose cost cannot be integrated in closed form, is finished lane by lane
- * in scalar code with the same operations as the numba kernel.
+ * (four of its ticks per vector) with the same operations as the numba kernel.
  */
 #include <immintrin.h>
 #include <math.h>
