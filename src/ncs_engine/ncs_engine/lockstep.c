@@ -394,15 +394,13 @@ typedef struct {
     const double *vCYab, *vCYoff, *vCP0, *vCP1, *vIdx;
 } Plant;
 
-/* the closed-form test failed: integrate the period's ticks (same operations as the kernel, four
- * ticks per vector) */
-static void ticks_cost(const Plant *P, double *a_itae, double vp, double dv, i64 off, double x0,
-                       double x1, double tf0)
+/* the outputs of a period's ticks, four per vector, with the kernel's operations: yb[i] =
+ * CYab[i] vp + CYoff[off, i] dv + CP[i, 0] x0 (+ CP[i, 1] x1) */
+static inline void tick_outputs(const Plant *P, double *yb, double vp, double dv, i64 off, double x0, double x1)
 {
     const i64 n = P->mp4;
     const __m256d vvp = _mm256_set1_pd(vp), vdv = _mm256_set1_pd(dv), vx0 = _mm256_set1_pd(x0);
-    const __m256d vx1 = _mm256_set1_pd(x1), vtf = _mm256_set1_pd(tf0), h = _mm256_set1_pd(P->h);
-    const __m256d r = _mm256_set1_pd(P->r), neg0 = _mm256_set1_pd(-0.0);
+    const __m256d vx1 = _mm256_set1_pd(x1);
     const double *cyo = P->vCYoff + off * n;
     for (i64 i = 0; i < n; i += 4) {
         __m256d yi = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(P->vCYab + i), vvp),
@@ -410,32 +408,38 @@ static void ticks_cost(const Plant *P, double *a_itae, double vp, double dv, i64
                                    _mm256_mul_pd(_mm256_loadu_pd(P->vCP0 + i), vx0));
         if (P->two)
             yi = _mm256_add_pd(yi, _mm256_mul_pd(_mm256_loadu_pd(P->vCP1 + i), vx1));
+        _mm256_storeu_pd(yb + i, yi);
+    }
+}
+
+/* each tick's ITAE term added to its accumulator: a_itae[i] += ((tf0 + i) h) |r - yb[i]| */
+static inline void tick_itae(const Plant *P, double *a_itae, const double *yb, double tf0)
+{
+    const __m256d vtf = _mm256_set1_pd(tf0), h = _mm256_set1_pd(P->h);
+    const __m256d r = _mm256_set1_pd(P->r), neg0 = _mm256_set1_pd(-0.0);
+    for (i64 i = 0; i < P->mp4; i += 4) {
         const __m256d w = _mm256_mul_pd(_mm256_add_pd(vtf, _mm256_loadu_pd(P->vIdx + i)), h);
-        const __m256d ae = _mm256_andnot_pd(neg0, _mm256_sub_pd(r, yi));
+        const __m256d ae = _mm256_andnot_pd(neg0, _mm256_sub_pd(r, _mm256_loadu_pd(yb + i)));
         _mm256_storeu_pd(a_itae + i, _mm256_add_pd(_mm256_loadu_pd(a_itae + i), _mm256_mul_pd(w, ae)));
     }
 }
 
-/* a period in which more than one command lands: every tick's output, then its cost (four ticks
- * per vector) */
+/* the closed-form test failed: integrate the period's ticks (yb: scratch of mp4) */
+static void ticks_cost(const Plant *P, double *a_itae, double *yb, double vp, double dv, i64 off, double x0,
+                       double x1, double tf0)
+{
+    tick_outputs(P, yb, vp, dv, off, x0, x1);
+    tick_itae(P, a_itae, yb, tf0);
+}
+
+/* a period in which more than one command lands: every tick's output, each further command
+ * added from its tick on, then the ticks' cost */
 static void rare_period(const Plant *P, const i64 *ovt, i64 *p_ov, i64 k, const double *uc, i64 mask,
                         double *a_itae, double *yb, double vp, double dv, i64 off, double *ua,
                         double *x0, double *x1, double tf0)
 {
     const i64 n = P->mp4;
-    {
-        const __m256d vvp = _mm256_set1_pd(vp), vdv = _mm256_set1_pd(dv), vx0 = _mm256_set1_pd(*x0);
-        const __m256d vx1 = _mm256_set1_pd(*x1);
-        const double *cyo = P->vCYoff + off * n;
-        for (i64 i = 0; i < n; i += 4) {
-            __m256d yi = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(P->vCYab + i), vvp),
-                                                     _mm256_mul_pd(_mm256_loadu_pd(cyo + i), vdv)),
-                                       _mm256_mul_pd(_mm256_loadu_pd(P->vCP0 + i), vx0));
-            if (P->two)
-                yi = _mm256_add_pd(yi, _mm256_mul_pd(_mm256_loadu_pd(P->vCP1 + i), vx1));
-            _mm256_storeu_pd(yb + i, yi);
-        }
-    }
+    tick_outputs(P, yb, vp, dv, off, *x0, *x1);
     double n0 = P->pm[0] * *x0 + P->sab[0] * vp + P->rows[8 * off + 4] * dv;
     double n1 = P->pm[1] * *x1 + P->sab[1] * vp + P->rows[8 * off + 5] * dv;
     while (ovt[3 * *p_ov] == k) {
@@ -455,15 +459,7 @@ static void rare_period(const Plant *P, const i64 *ovt, i64 *p_ov, i64 k, const 
         n1 += P->rows[8 * o2 + 5] * dv2;
         (*p_ov)++;
     }
-    {
-        const __m256d vtf = _mm256_set1_pd(tf0), h = _mm256_set1_pd(P->h);
-        const __m256d r = _mm256_set1_pd(P->r), neg0 = _mm256_set1_pd(-0.0);
-        for (i64 i = 0; i < n; i += 4) {
-            const __m256d w = _mm256_mul_pd(_mm256_add_pd(vtf, _mm256_loadu_pd(P->vIdx + i)), h);
-            const __m256d ae = _mm256_andnot_pd(neg0, _mm256_sub_pd(r, _mm256_loadu_pd(yb + i)));
-            _mm256_storeu_pd(a_itae + i, _mm256_add_pd(_mm256_loadu_pd(a_itae + i), _mm256_mul_pd(w, ae)));
-        }
-    }
+    tick_itae(P, a_itae, yb, tf0);
     *x0 = n0;
     *x1 = n1;
 }
@@ -620,7 +616,7 @@ static inline __attribute__((always_inline)) void periods4_body(
             x1 = nx1;
             for (int j = 0; j < 4; j++) {
                 if (ticks >> j & 1)
-                    ticks_cost(P, a_itae + j * P->mp4, vvp[j], vdv[j], off[j], vx0[j], vx1[j], tf0);
+                    ticks_cost(P, a_itae + j * P->mp4, yb, vvp[j], vdv[j], off[j], vx0[j], vx1[j], tf0);
                 if ((rmask & alive) >> j & 1) {
                     double a = vua[j], b0 = vx0[j], b1 = vx1[j];
                     rare_period(P, S->ovt[j], &p_ov[j], k, uc + j, mask, a_itae + j * P->mp4, yb, vvp[j], vdv[j], off[j],
