@@ -34,6 +34,11 @@ MORE = {
     "P1-sensor-path-loses-everything": (LoopSpec.paper("P1").replace(network=NetworkSpec(
         ChannelSpec(Uniform(0.0, 0.1), 1.0), ChannelSpec(Uniform(0.0, 0.05), 0.0))), PID_P1),
     "P1-other-grid": (LoopSpec.paper("P1").replace(grid=TimeGrid(0.02, 0.0005, 12.0)), PID_P1),
+    # delay laws whose lower bound is not zero: the vector draws add it (the paper's start at zero)
+    "P1-delays-from-a-floor": (LoopSpec.paper("P1").replace(
+        network=NetworkSpec.symmetric(ChannelSpec(Uniform(0.02, 0.13), 0.1))), PID_P1),
+    "P1-floor-on-one-path-constant-on-the-other": (LoopSpec.paper("P1").replace(network=NetworkSpec(
+        ChannelSpec(Uniform(0.0, 0.1), 0.1), ChannelSpec(Constant(0.037), 0.2))), FOPID_P1),
     "biproper-plant": (LoopSpec.paper("P1").replace(plant=TransferFunction([0.5, 1.0], [1.0, 1.0], 0.2)),
                        [0.5, 0.5, 0.0]),  # D != 0
     "biproper-two-states": (LoopSpec.paper("P1").replace(

@@ -20,6 +20,10 @@
  * periods together. A period in which more than one
  * command lands, or whose cost cannot be integrated in closed form, is finished lane by lane
  * (four of its ticks per vector) with the same operations as the numba kernel.
+ *
+ * Where an operation here differs from the numba kernel's, the comment beside it says why the
+ * result is the same (the vector draws fold the scaling by 2**-32 into the span; a lost packet's
+ * key is BIG rather than -1, so that the TSO scan needs no blend).
  */
 #include <immintrin.h>
 #include <math.h>
@@ -34,6 +38,9 @@
 #define NZ 12
 #define CTL_ROW 50 /* per controller: D, diagonal[12], B[12], C[12], A[1, 0], subdiagonal A[i, i-1] [12] */
 #define SROW 16  /* int32 per period in a schedule row: held, off, q, rare of four lanes */
+#define COL_OFF 4 /* where off, q and rare start in a row */
+#define COL_Q 8
+#define COL_RARE 12
 #define RING 512 /* periods of measurement and command history kept where that is enough */
 
 typedef uint64_t u64;
@@ -69,13 +76,15 @@ typedef struct {
  * under 2**52, which vec_ok checks. */
 typedef struct {
     __m256i s0, s1, s2, s3, thr;
-    __m256d q0, span, scale;
+    __m256d q0, span32, scale;
 } VDraw;
 
 static int vec_ok(const Path *p, double h)
 {
     const double hi = p->qtable[0] > p->qtable[1] ? p->qtable[0] : p->qtable[1];
-    return p->n_tr == 0 && p->n_q == 1 && hi * ((double)KEY_ONE / h) < 0x1p51;
+    const double span = fabs(p->qtable[1] - p->qtable[0]);
+    /* span 2**-32 must be normal (or zero) for u span = v (span 2**-32), see vdraw_step */
+    return p->n_tr == 0 && p->n_q == 1 && hi * ((double)KEY_ONE / h) < 0x1p51 && (span == 0.0 || span > 0x1p-960);
 }
 
 /* seed four lanes' streams of a path; their first draw (the trace offset) is taken */
@@ -102,16 +111,20 @@ static VDraw vdraw_init(const i64 seed[4], const Path *p, double h)
     v.s3 = _mm256_setr_epi64x((i64)st[0][3], (i64)st[1][3], (i64)st[2][3], (i64)st[3][3]);
     v.thr = _mm256_set1_epi64x(p->thr);
     v.q0 = _mm256_set1_pd(p->qtable[0]);
-    v.span = _mm256_set1_pd(p->qtable[1] - p->qtable[0]);
+    v.span32 = _mm256_set1_pd((p->qtable[1] - p->qtable[0]) * 0x1p-32);
     v.scale = _mm256_set1_pd((double)KEY_ONE / h);
     return v;
 }
 
-/* packet k of four lanes: xoshiro256+ step, loss, delay, arrival key (-1 if lost) */
-static inline __m256i vdraw_step(VDraw *v, __m256i base)
+/* the bits of the double 2**52 + i are MAGIC + i, for 0 <= i < 2**52 */
+#define MAGIC INT64_C(0x4330000000000000)
+
+/* packet k of four lanes: xoshiro256+ step, loss, delay, arrival key (BIG if lost); base_m is
+ * k m 2**20 - MAGIC */
+static inline __attribute__((always_inline)) __m256i vdraw_step(VDraw *v, __m256i base_m, const int q0_zero)
 {
-    const __m256i lo32 = _mm256_set1_epi64x(0xFFFFFFFF), magic = _mm256_set1_epi64x(0x4330000000000000);
-    const __m256d two52 = _mm256_set1_pd(0x1p52), inv32 = _mm256_set1_pd(1.0 / 4294967296.0);
+    const __m256i magic = _mm256_set1_epi64x(MAGIC);
+    const __m256d two52 = _mm256_set1_pd(0x1p52);
     __m256i z = _mm256_add_epi64(v->s0, v->s3), t = _mm256_slli_epi64(v->s1, 17);
     v->s2 = _mm256_xor_si256(v->s2, v->s0);
     v->s3 = _mm256_xor_si256(v->s3, v->s1);
@@ -120,24 +133,30 @@ static inline __m256i vdraw_step(VDraw *v, __m256i base)
     v->s2 = _mm256_xor_si256(v->s2, t);
     v->s3 = _mm256_or_si256(_mm256_slli_epi64(v->s3, 45), _mm256_srli_epi64(v->s3, 19));
     __m256i lost = _mm256_cmpgt_epi64(v->thr, _mm256_srli_epi64(z, 32));
-    /* (double)(z & 0xFFFFFFFF), exactly: 2**52 + v has v in its mantissa */
-    __m256d u = _mm256_mul_pd(_mm256_sub_pd(_mm256_castsi256_pd(_mm256_or_si256(_mm256_and_si256(z, lo32), magic)), two52), inv32);
-    __m256d d = _mm256_add_pd(v->q0, _mm256_mul_pd(u, v->span));
-    /* (i64)(d * scale + 0.5): truncation is floor for a non-negative value */
+    /* v = (double)(z & 0xFFFFFFFF), exactly: 2**52 + v has v in its mantissa. The kernel's
+     * u span, u = v 2**-32, is v (span 2**-32): both are the real v span 2**-32 rounded once,
+     * as scaling by 2**-32 is exact (vec_ok: span 2**-32 is normal). q0 + 0 is the identity
+     * on the non-negative product. */
+    __m256d vv = _mm256_sub_pd(_mm256_castsi256_pd(_mm256_blend_epi32(z, magic, 0xAA)), two52);
+    __m256d d = _mm256_mul_pd(vv, v->span32);
+    if (!q0_zero)
+        d = _mm256_add_pd(v->q0, d);
+    /* (i64)(d * scale + 0.5): truncation is floor for a non-negative value; k m 2**20 + that is
+     * base_m + the bits of 2**52 + that */
     __m256d x = _mm256_floor_pd(_mm256_add_pd(_mm256_mul_pd(d, v->scale), _mm256_set1_pd(0.5)));
-    __m256i ki = _mm256_sub_epi64(_mm256_castpd_si256(_mm256_add_pd(x, two52)), magic);
-    return _mm256_blendv_epi8(_mm256_add_epi64(base, ki), _mm256_set1_epi64x(-1), lost);
+    __m256i key = _mm256_add_epi64(base_m, _mm256_castpd_si256(_mm256_add_pd(x, two52)));
+    return _mm256_blendv_epi8(key, _mm256_set1_epi64x(BIG), lost);
 }
 
 /* packet_arrivals for four lanes of one path: keys4[4 k + j] = arrival time of lane j's packet
- * k in 2**-20 ticks, or -1 if lost; one lane at a time where vec_ok does not hold */
+ * k in 2**-20 ticks, or BIG if lost; one lane at a time where vec_ok does not hold */
 static void packet_arrivals4(const i64 seed[4], const Path *p, i64 n, i64 m, double h, i64 *keys4)
 {
     const i64 step = m * KEY_ONE;
     if (vec_ok(p, h)) {
         VDraw v = vdraw_init(seed, p, h);
         for (i64 k = 0; k < n; k++)
-            _mm256_storeu_si256((__m256i *)(keys4 + 4 * k), vdraw_step(&v, _mm256_set1_epi64x(k * step)));
+            _mm256_storeu_si256((__m256i *)(keys4 + 4 * k), vdraw_step(&v, _mm256_set1_epi64x(k * step - MAGIC), 0));
         return;
     }
     u64 st[4][4], first[4];
@@ -169,7 +188,7 @@ static void packet_arrivals4(const i64 seed[4], const Path *p, i64 n, i64 m, dou
                 }
             }
             i64 key = k * step + (i64)(d * scale + 0.5);
-            keys4[4 * k + j] = lost ? -1 : key;
+            keys4[4 * k + j] = lost ? BIG : key;
         }
     }
 }
@@ -185,12 +204,18 @@ static void packet_arrivals4x2(const i64 seed[4], const Path *a, const Path *b, 
         return;
     }
     VDraw va = vdraw_init(seed, a, h), vb = vdraw_init(seed, b, h);
-    const i64 step = m * KEY_ONE;
-    for (i64 k = 0; k < n; k++) {
-        const __m256i base = _mm256_set1_epi64x(k * step);
-        _mm256_storeu_si256((__m256i *)(keys_a + 4 * k), vdraw_step(&va, base));
-        _mm256_storeu_si256((__m256i *)(keys_b + 4 * k), vdraw_step(&vb, base));
+    const __m256i step = _mm256_set1_epi64x(m * KEY_ONE);
+    __m256i base = _mm256_set1_epi64x(-MAGIC);
+#define BOTH(QA, QB) \
+    for (i64 k = 0; k < n; k++, base = _mm256_add_epi64(base, step)) { \
+        _mm256_storeu_si256((__m256i *)(keys_a + 4 * k), vdraw_step(&va, base, QA)); \
+        _mm256_storeu_si256((__m256i *)(keys_b + 4 * k), vdraw_step(&vb, base, QB)); \
     }
+    if (a->qtable[0] == 0.0 && b->qtable[0] == 0.0)
+        BOTH(1, 1)
+    else
+        BOTH(0, 0)
+#undef BOTH
 }
 
 /* receiver_events with the TSO buffer, four lanes at once (see channel.py for the argument):
@@ -201,20 +226,20 @@ static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts
 {
     const i64 late_key = (n_ticks << KEY_BITS) - bias;
     const __m256i vbias = _mm256_set1_epi64x(bias), vbig = _mm256_set1_epi64x(BIG), zero = _mm256_setzero_si256();
-    const __m256i late_m1 = _mm256_set1_epi64x(late_key - 1), one = _mm256_set1_epi64x(1);
+    const __m256i late_m1 = _mm256_set1_epi64x(late_key - 1);
     __m256i min_key = late_m1, min_tick = _mm256_set1_epi64x(n_ticks);
-    __m256i n_acc = zero, n_drop = zero, n_late = zero;
+    /* per lane: packets lost, lost or late, and not accepted (a key above the newest accepted:
+     * lost ones are BIG, late ones above late_m1, and min_key <= late_m1) */
+    __m256i n_drop = zero, n_over = zero, n_gt = zero;
     i64 ne0 = 0, ne1 = 0, ne2 = 0, ne3 = 0;
     int32_t *o0 = order, *o1 = order + n, *o2 = order + 2 * n, *o3 = order + 3 * n;
     for (i64 q = n - 1; q >= 0; q--) {
-        __m256i kr = _mm256_loadu_si256((const __m256i *)(keys4 + 4 * q));
-        __m256i lost = _mm256_cmpgt_epi64(zero, kr);
-        __m256i kq = _mm256_blendv_epi8(kr, vbig, lost);
+        __m256i kq = _mm256_loadu_si256((const __m256i *)(keys4 + 4 * q));
         __m256i t = _mm256_srli_epi64(_mm256_add_epi64(kq, vbias), KEY_BITS); /* kq + bias >= 0 */
-        n_drop = _mm256_sub_epi64(n_drop, lost);
-        n_late = _mm256_sub_epi64(n_late, _mm256_andnot_si256(lost, _mm256_cmpgt_epi64(kq, late_m1)));
+        n_drop = _mm256_sub_epi64(n_drop, _mm256_cmpeq_epi64(kq, vbig));
+        n_over = _mm256_sub_epi64(n_over, _mm256_cmpgt_epi64(kq, late_m1));
         __m256i gt = _mm256_cmpgt_epi64(kq, min_key);
-        n_acc = _mm256_add_epi64(n_acc, _mm256_add_epi64(gt, one)); /* +1 unless kq > min_key */
+        n_gt = _mm256_sub_epi64(n_gt, gt);
         min_key = _mm256_blendv_epi8(kq, min_key, gt);
         __m256i ev = _mm256_cmpgt_epi64(min_tick, t);
         min_tick = _mm256_blendv_epi8(min_tick, t, ev);
@@ -225,9 +250,9 @@ static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts
         o3[ne3] = (int32_t)q; ne3 += bits >> 3 & 1;
     }
     i64 acc[4], drop[4], late[4];
-    _mm256_storeu_si256((__m256i *)acc, n_acc);
+    _mm256_storeu_si256((__m256i *)acc, _mm256_sub_epi64(_mm256_set1_epi64x(n), n_gt));
     _mm256_storeu_si256((__m256i *)drop, n_drop);
-    _mm256_storeu_si256((__m256i *)late, n_late);
+    _mm256_storeu_si256((__m256i *)late, _mm256_sub_epi64(n_over, n_drop));
     const i64 ne[4] = {ne0, ne1, ne2, ne3};
     for (int j = 0; j < 4; j++) {
         counts[j][0] = n;
@@ -282,6 +307,91 @@ static inline i64 floor_div(i64 a, const Div *v)
     return q * v->m > a ? q - 1 : q;
 }
 
+/* What a lane's pass over its events needs. keys: the path's keys from the lane's own (keys + j,
+ * so that packet q's is keys[4 q]); col: the lane's column of the schedule rows (held + j). The
+ * passes are small functions of their own: inlined into the run, their loop kept its invariants
+ * on the stack. */
+typedef struct {
+    const i64 *keys;
+    const int32_t *ord; /* the lane's events, newest first */
+    i64 ne, bias, d, m, K;
+    Div dv;
+    int32_t *col;
+    i64 *ovt, *ca_t, *ca_q;
+} LanePass;
+
+static inline __attribute__((always_inline)) i64 div_m(i64 a, const Div *dv, const int fast)
+{
+    return fast ? (i64)(((u64)a * dv->M) >> 32) : floor_div(a, dv);
+}
+
+/* the measurement events, oldest first: the row of the instant from which each is held (the last
+ * of an instant wins; row K: past the horizon) */
+static inline __attribute__((always_inline)) void held_body(const LanePass *L, const int fast)
+{
+    const i64 *restrict keys = L->keys;
+    const int32_t *restrict ord = L->ord;
+    int32_t *restrict held = L->col;
+    const i64 bias = L->bias, m1 = L->m - 1, K = L->K;
+    const Div dv = L->dv;
+    for (i64 i = L->ne - 1; i >= 0; i--) {
+        const i64 q = ord[i], kk = div_m(((keys[4 * q] + bias) >> KEY_BITS) + m1, &dv, fast);
+        held[SROW * (kk < K ? kk : K)] = (int32_t)(q + 1);
+    }
+}
+
+/* the command events, oldest first: the first landing in each period to its row (off, q), a
+ * further one (rare) to the ovt list; the events themselves kept where keep. Returns the oldest
+ * stamp any period reads, in periods back, at least lag. */
+static inline __attribute__((always_inline)) i64 commands_body(const LanePass *L, i64 lag, const int fast,
+                                                               const int keep)
+{
+    const i64 *restrict keys = L->keys;
+    const int32_t *restrict ord = L->ord;
+    int32_t *restrict row = L->col;
+    i64 *restrict ovt = L->ovt;
+    const i64 bias = L->bias, d = L->d, m = L->m, K = L->K;
+    const Div dv = L->dv;
+    i64 prev_k = -1, ie = 0;
+    for (i64 i = L->ne - 1; i >= 0; i--, ie++) {
+        const i64 q = ord[i], t = (keys[4 * q] + bias) >> KEY_BITS;
+        if (keep) {
+            L->ca_t[ie] = t;
+            L->ca_q[ie] = q;
+        }
+        const i64 tp = t + d, kp = div_m(tp, &dv, fast);
+        if (kp >= K)
+            continue; /* lands after the horizon (and so do the rest) */
+        const i64 off = tp - kp * m;
+        lag = kp - q > lag ? kp - q : lag;
+        if (__builtin_expect(kp == prev_k, 0)) {
+            row[SROW * kp + COL_RARE] = 1;
+            ovt[0] = kp;
+            ovt[1] = off;
+            ovt[2] = q;
+            ovt += 3;
+        } else {
+            row[SROW * kp + COL_OFF] = (int32_t)off;
+            row[SROW * kp + COL_Q] = (int32_t)q;
+        }
+        prev_k = kp;
+    }
+    ovt[0] = BIG;
+    if (keep) {
+        L->ca_t[ie] = BIG;
+        L->ca_q[ie] = -1;
+    }
+    return lag;
+}
+
+static __attribute__((noinline)) void held_fast(const LanePass *L) { held_body(L, 1); }
+static __attribute__((noinline)) void held_any(const LanePass *L) { held_body(L, 0); }
+static __attribute__((noinline)) i64 commands_fast(const LanePass *L, i64 lag) { return commands_body(L, lag, 1, 0); }
+static __attribute__((noinline)) i64 commands_any(const LanePass *L, i64 lag, int keep)
+{
+    return keep ? commands_body(L, lag, 0, 1) : commands_body(L, lag, 0, 0);
+}
+
 /* _instants for four lanes, straight from the receiver scans: the schedule rows, the ovt lists,
  * the oldest value any period reads (lag), and the command events themselves where the ISCO of
  * the applied signal needs them */
@@ -299,14 +409,10 @@ static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *
         _mm_storeu_si128((__m128i *)(S->q + SROW * k), none);
         _mm_storeu_si128((__m128i *)(S->rare + SROW * k), zero);
     }
-    /* the measurement held from each instant on: events oldest first, the last of an instant wins */
+    /* the measurement held from each instant on */
     for (int j = 0; j < 4; j++) {
-        const int32_t *oj = ord_sc + j * n;
-        for (i64 i = ne_sc[j] - 1; i >= 0; i--) {
-            const i64 q = oj[i], t = (keys_sc[4 * q + j] + bias_sc) >> KEY_BITS;
-            const i64 kk = floor_div(t + m - 1, &dv);
-            S->held[SROW * (kk < K ? kk : K) + j] = (int32_t)(q + 1); /* row K: past the horizon */
-        }
+        const LanePass L = {keys_sc + j, ord_sc + j * n, ne_sc[j], bias_sc, d, m, K, dv, S->held + j, NULL, NULL, NULL};
+        (dv.M ? held_fast : held_any)(&L);
     }
     __m128i prev = zero, lag = zero;
     for (i64 k = 0; k < K; k++) {
@@ -320,41 +426,12 @@ static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *
     i64 max_lag = lg[0];
     for (int j = 1; j < 4; j++)
         max_lag = lg[j] > max_lag ? lg[j] : max_lag;
-    /* the commands landing in each period, oldest first */
+    /* the commands landing in each period */
     for (int j = 0; j < 4; j++) {
-        const int32_t *oj = ord_ca + j * n;
-        i64 n_ov = 0, prev_k = -1, ie = 0;
-        i64 *ovt = S->ovt[j];
-        for (i64 i = ne_ca[j] - 1; i >= 0; i--, ie++) {
-            const i64 q = oj[i], t = (keys_ca[4 * q + j] + bias_ca) >> KEY_BITS;
-            if (keep_events) {
-                S->ca_t[j][ie] = t;
-                S->ca_q[j][ie] = q;
-            }
-            const i64 tp = t + d, kp = floor_div(tp, &dv);
-            if (kp >= K)
-                continue; /* lands after the horizon (and so do the rest) */
-            const i64 off = tp - kp * m;
-            max_lag = kp - q > max_lag ? kp - q : max_lag;
-            /* without branches (which command comes first in its period is random): the first
-             * goes to the period's row, a further one to row K (unused) and to the ovt list */
-            const int extra = kp == prev_k;
-            const i64 row = extra ? K : kp, rare_row = extra ? kp : K;
-            S->off[SROW * row + j] = (int32_t)off;
-            S->q[SROW * row + j] = (int32_t)q;
-            S->rare[SROW * rare_row + j] = 1;
-            ovt[3 * n_ov] = kp;
-            ovt[3 * n_ov + 1] = off;
-            ovt[3 * n_ov + 2] = q;
-            n_ov += extra;
-            prev_k = kp;
-        }
-        ovt[3 * n_ov] = BIG;
+        const LanePass L = {keys_ca + j, ord_ca + j * n, ne_ca[j], bias_ca, d, m, K, dv, S->held + j, S->ovt[j],
+                            S->ca_t[j], S->ca_q[j]};
+        max_lag = dv.M && !keep_events ? commands_fast(&L, max_lag) : commands_any(&L, max_lag, keep_events);
         S->n_ca[j] = ne_ca[j];
-        if (keep_events) {
-            S->ca_t[j][ie] = BIG;
-            S->ca_q[j][ie] = -1;
-        }
     }
     S->lag = max_lag;
 }
@@ -716,9 +793,9 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
     for (int b = 0; b < 2; b++) {
         Sched4 *S = &pool[b];
         S->held = w32;
-        S->off = w32 + 4;
-        S->q = w32 + 8;
-        S->rare = w32 + 12;
+        S->off = w32 + COL_OFF;
+        S->q = w32 + COL_Q;
+        S->rare = w32 + COL_RARE;
         w32 += SROW * (K + 1);
         if (b == 0) {
             order = w32; w32 += 8 * K;
