@@ -41,6 +41,7 @@
 #define COL_OFF 4 /* where off, q and rare start in a row */
 #define COL_Q 8
 #define COL_RARE 12
+#define EV_BYTES(n) (((n) + 63) / 64 * 64) /* bytes of a path's event masks: whole words of 64 packets */
 #define RING 512 /* periods of measurement and command history kept where that is enough */
 
 typedef uint64_t u64;
@@ -219,10 +220,9 @@ static void packet_arrivals4x2(const i64 seed[4], const Path *a, const Path *b, 
 }
 
 /* receiver_events with the TSO buffer, four lanes at once (see channel.py for the argument):
- * the counts of each lane, and its hold changes as packet numbers, newest first, in
- * order[j * n ...] (ne[j] of them) */
-static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts[4][5], int32_t *order,
-                      i64 ne_out[4])
+ * the counts of each lane, and its hold changes as one byte per packet: bit j of evm[q] is set
+ * where packet q changes what lane j holds (evm padded with zeros to EV_BYTES(n)) */
+static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts[4][5], uint8_t *evm)
 {
     const i64 late_key = (n_ticks << KEY_BITS) - bias;
     const __m256i vbias = _mm256_set1_epi64x(bias), vbig = _mm256_set1_epi64x(BIG), zero = _mm256_setzero_si256();
@@ -231,8 +231,7 @@ static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts
     /* per lane: packets lost, lost or late, and not accepted (a key above the newest accepted:
      * lost ones are BIG, late ones above late_m1, and min_key <= late_m1) */
     __m256i n_drop = zero, n_over = zero, n_gt = zero;
-    i64 ne0 = 0, ne1 = 0, ne2 = 0, ne3 = 0;
-    int32_t *o0 = order, *o1 = order + n, *o2 = order + 2 * n, *o3 = order + 3 * n;
+    memset(evm + n, 0, (size_t)(EV_BYTES(n) - n));
     for (i64 q = n - 1; q >= 0; q--) {
         __m256i kq = _mm256_loadu_si256((const __m256i *)(keys4 + 4 * q));
         __m256i t = _mm256_srli_epi64(_mm256_add_epi64(kq, vbias), KEY_BITS); /* kq + bias >= 0 */
@@ -243,24 +242,18 @@ static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts
         min_key = _mm256_blendv_epi8(kq, min_key, gt);
         __m256i ev = _mm256_cmpgt_epi64(min_tick, t);
         min_tick = _mm256_blendv_epi8(min_tick, t, ev);
-        int bits = _mm256_movemask_pd(_mm256_castsi256_pd(ev));
-        o0[ne0] = (int32_t)q; ne0 += bits & 1;
-        o1[ne1] = (int32_t)q; ne1 += bits >> 1 & 1;
-        o2[ne2] = (int32_t)q; ne2 += bits >> 2 & 1;
-        o3[ne3] = (int32_t)q; ne3 += bits >> 3 & 1;
+        evm[q] = (uint8_t)_mm256_movemask_pd(_mm256_castsi256_pd(ev));
     }
     i64 acc[4], drop[4], late[4];
     _mm256_storeu_si256((__m256i *)acc, _mm256_sub_epi64(_mm256_set1_epi64x(n), n_gt));
     _mm256_storeu_si256((__m256i *)drop, n_drop);
     _mm256_storeu_si256((__m256i *)late, _mm256_sub_epi64(n_over, n_drop));
-    const i64 ne[4] = {ne0, ne1, ne2, ne3};
     for (int j = 0; j < 4; j++) {
         counts[j][0] = n;
         counts[j][1] = drop[j];
         counts[j][2] = n - drop[j] - late[j] - acc[j];
         counts[j][3] = acc[j];
         counts[j][4] = late[j];
-        ne_out[j] = ne[j];
     }
 }
 
@@ -313,12 +306,24 @@ static inline i64 floor_div(i64 a, const Div *v)
  * on the stack. */
 typedef struct {
     const i64 *keys;
-    const int32_t *ord; /* the lane's events, newest first */
-    i64 ne, bias, d, m, K;
+    const uint8_t *evm; /* the path's event bytes (tso_scan4) */
+    int j;
+    i64 bias, d, m, K;
     Div dv;
     int32_t *col;
-    i64 *ovt, *ca_t, *ca_q;
+    i64 *ovt, *ca_t, *ca_q, *n_ev;
 } LanePass;
+
+/* lane j's bits of 64 event bytes as one word, packet i at bit i: bit j of each byte moved to
+ * its top bit, then gathered */
+static inline u64 ev_word(const uint8_t *ev, int j)
+{
+    const __m256i a = _mm256_loadu_si256((const __m256i *)ev), b = _mm256_loadu_si256((const __m256i *)(ev + 32));
+    const __m128i sh = _mm_cvtsi32_si128(7 - j);
+    const u64 lo = (uint32_t)_mm256_movemask_epi8(_mm256_sll_epi16(a, sh));
+    const u64 hi = (uint32_t)_mm256_movemask_epi8(_mm256_sll_epi16(b, sh));
+    return lo | hi << 32;
+}
 
 static inline __attribute__((always_inline)) i64 div_m(i64 a, const Div *dv, const int fast)
 {
@@ -330,14 +335,14 @@ static inline __attribute__((always_inline)) i64 div_m(i64 a, const Div *dv, con
 static inline __attribute__((always_inline)) void held_body(const LanePass *L, const int fast)
 {
     const i64 *restrict keys = L->keys;
-    const int32_t *restrict ord = L->ord;
     int32_t *restrict held = L->col;
-    const i64 bias = L->bias, m1 = L->m - 1, K = L->K;
+    const i64 bias = L->bias, m1 = L->m - 1, K = L->K, n_w = EV_BYTES(K) / 64;
     const Div dv = L->dv;
-    for (i64 i = L->ne - 1; i >= 0; i--) {
-        const i64 q = ord[i], kk = div_m(((keys[4 * q] + bias) >> KEY_BITS) + m1, &dv, fast);
-        held[SROW * (kk < K ? kk : K)] = (int32_t)(q + 1);
-    }
+    for (i64 wi = 0; wi < n_w; wi++)
+        for (u64 w = ev_word(L->evm + 64 * wi, L->j); w; w &= w - 1) {
+            const i64 q = 64 * wi + __builtin_ctzll(w), kk = div_m(((keys[4 * q] + bias) >> KEY_BITS) + m1, &dv, fast);
+            held[SROW * (kk < K ? kk : K)] = (int32_t)(q + 1);
+        }
 }
 
 /* the command events, oldest first: the first landing in each period to its row (off, q), a
@@ -347,14 +352,15 @@ static inline __attribute__((always_inline)) i64 commands_body(const LanePass *L
                                                                const int keep)
 {
     const i64 *restrict keys = L->keys;
-    const int32_t *restrict ord = L->ord;
     int32_t *restrict row = L->col;
     i64 *restrict ovt = L->ovt;
     const i64 bias = L->bias, d = L->d, m = L->m, K = L->K;
     const Div dv = L->dv;
     i64 prev_k = -1, ie = 0;
-    for (i64 i = L->ne - 1; i >= 0; i--, ie++) {
-        const i64 q = ord[i], t = (keys[4 * q] + bias) >> KEY_BITS;
+    const i64 n_w = EV_BYTES(K) / 64;
+    for (i64 wi = 0; wi < n_w; wi++)
+    for (u64 w = ev_word(L->evm + 64 * wi, L->j); w; w &= w - 1, ie++) {
+        const i64 q = 64 * wi + __builtin_ctzll(w), t = (keys[4 * q] + bias) >> KEY_BITS;
         if (keep) {
             L->ca_t[ie] = t;
             L->ca_q[ie] = q;
@@ -377,6 +383,7 @@ static inline __attribute__((always_inline)) i64 commands_body(const LanePass *L
         prev_k = kp;
     }
     ovt[0] = BIG;
+    *L->n_ev = ie;
     if (keep) {
         L->ca_t[ie] = BIG;
         L->ca_q[ie] = -1;
@@ -395,11 +402,9 @@ static __attribute__((noinline)) i64 commands_any(const LanePass *L, i64 lag, in
 /* _instants for four lanes, straight from the receiver scans: the schedule rows, the ovt lists,
  * the oldest value any period reads (lag), and the command events themselves where the ISCO of
  * the applied signal needs them */
-static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc, const int32_t *ord_sc,
-                      const i64 ne_sc[4], const i64 *keys_ca, const int32_t *ord_ca, const i64 ne_ca[4],
-                      int keep_events, Sched4 *S)
+static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc, const uint8_t *ev_sc,
+                      const i64 *keys_ca, const uint8_t *ev_ca, int keep_events, Sched4 *S)
 {
-    const i64 n = K;
     /* the largest tick divided below: a packet arriving within the horizon, plus d and m */
     const Div dv = div_by(m, K * m + d + m);
     const __m128i none = _mm_set1_epi32(-1), vm = _mm_set1_epi32((int32_t)m), zero = _mm_setzero_si128();
@@ -411,7 +416,8 @@ static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *
     }
     /* the measurement held from each instant on */
     for (int j = 0; j < 4; j++) {
-        const LanePass L = {keys_sc + j, ord_sc + j * n, ne_sc[j], bias_sc, d, m, K, dv, S->held + j, NULL, NULL, NULL};
+        i64 n_ev;
+        const LanePass L = {keys_sc + j, ev_sc, j, bias_sc, d, m, K, dv, S->held + j, NULL, NULL, NULL, &n_ev};
         (dv.M ? held_fast : held_any)(&L);
     }
     __m128i prev = zero, lag = zero;
@@ -428,32 +434,31 @@ static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *
         max_lag = lg[j] > max_lag ? lg[j] : max_lag;
     /* the commands landing in each period */
     for (int j = 0; j < 4; j++) {
-        const LanePass L = {keys_ca + j, ord_ca + j * n, ne_ca[j], bias_ca, d, m, K, dv, S->held + j, S->ovt[j],
-                            S->ca_t[j], S->ca_q[j]};
+        const LanePass L = {keys_ca + j, ev_ca, j, bias_ca, d, m, K, dv, S->held + j, S->ovt[j],
+                            S->ca_t[j], S->ca_q[j], &S->n_ca[j]};
         max_lag = dv.M && !keep_events ? commands_fast(&L, max_lag) : commands_any(&L, max_lag, keep_events);
-        S->n_ca[j] = ne_ca[j];
     }
     S->lag = max_lag;
 }
 
 static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, i64 K, i64 d, double h,
-                      int keep_events, i64 *keys4 /* 2 x 4 K */, int32_t *order /* 2 x 4 K */, Sched4 *S)
+                      int keep_events, i64 *keys4 /* 2 x 4 K */, uint8_t *evm /* 2 x EV_BYTES(K) */, Sched4 *S)
 {
     const i64 n_ticks = K * m;
     const i64 bias_sc = sc->exclusive ? KEY_ONE : KEY_ONE - 1, bias_ca = ca->exclusive ? KEY_ONE : KEY_ONE - 1;
-    i64 cnt[4][5], ne_sc[4], ne_ca[4];
+    i64 cnt[4][5];
     i64 *keys_ca = keys4 + 4 * K;
-    int32_t *ord_ca = order + 4 * K;
+    uint8_t *ev_ca = evm + EV_BYTES(K);
     packet_arrivals4x2(seed, sc, ca, K, m, h, keys4, keys_ca);
-    tso_scan4(keys4, K, n_ticks, bias_sc, cnt, order, ne_sc);
+    tso_scan4(keys4, K, n_ticks, bias_sc, cnt, evm);
     for (int j = 0; j < 4; j++)
         memcpy(S->counts[j][0], cnt[j], sizeof cnt[j]);
-    tso_scan4(keys_ca, K, n_ticks, bias_ca, cnt, ord_ca, ne_ca);
+    tso_scan4(keys_ca, K, n_ticks, bias_ca, cnt, ev_ca);
     for (int j = 0; j < 4; j++) {
         memcpy(S->counts[j][1], cnt[j], sizeof cnt[j]);
         S->seed[j] = seed[j];
     }
-    instants4(m, K, d, bias_sc, bias_ca, keys4, order, ne_sc, keys_ca, ord_ca, ne_ca, keep_events, S);
+    instants4(m, K, d, bias_sc, bias_ca, keys4, evm, keys_ca, ev_ca, keep_events, S);
     S->valid = 1;
 }
 
@@ -773,7 +778,8 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
 
     /* the group's schedules, and the previous group's (reused when a group has the same seeds) */
     Sched4 pool[2];
-    const size_t n32 = SROW * (size_t)(K + 1) + 8 * (size_t)K; /* held, off, q, rare (row K unused); order */
+    const size_t n_ev32 = (size_t)EV_BYTES(K) / 2; /* the event bytes of both paths, in int32 */
+    const size_t n32 = SROW * (size_t)(K + 1) + n_ev32; /* held, off, q, rare (row K unused); events */
     const size_t per_lane = 3 * (size_t)(K + 1) + 2 * (size_t)(K + 1); /* ovt, ca_t, ca_q */
     const size_t n_mem = 2 * 4 * per_lane + 8 * (size_t)K; /* + the keys of both paths */
     i64 *mem = malloc(sizeof(i64) * n_mem);
@@ -789,7 +795,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
     }
     i64 *w = mem;
     int32_t *w32 = mem32;
-    int32_t *order = NULL;
+    uint8_t *evm = NULL;
     for (int b = 0; b < 2; b++) {
         Sched4 *S = &pool[b];
         S->held = w32;
@@ -798,7 +804,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
         S->rare = w32 + COL_RARE;
         w32 += SROW * (K + 1);
         if (b == 0) {
-            order = w32; w32 += 8 * K;
+            evm = (uint8_t *)w32; w32 += n_ev32;
         }
         for (int j = 0; j < 4; j++) {
             S->ovt[j] = w; w += 3 * (K + 1);
@@ -842,7 +848,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
         if (!(prev->valid && prev->seed[0] == seed[0] && prev->seed[1] == seed[1] && prev->seed[2] == seed[2]
               && prev->seed[3] == seed[3])) {
             cur ^= 1;
-            schedule4(seed, &sc, &ca, m, K, P.d, P.h, (int)P.isco_applied, keys4, order, &pool[cur]);
+            schedule4(seed, &sc, &ca, m, K, P.d, P.h, (int)P.isco_applied, keys4, evm, &pool[cur]);
         }
         const Sched4 *S = &pool[cur];
         memset(a_itae, 0, sizeof(double) * (size_t)(4 * mp4));
