@@ -39,6 +39,10 @@ MORE = {
         network=NetworkSpec.symmetric(ChannelSpec(Uniform(0.02, 0.13), 0.1))), PID_P1),
     "P1-floor-on-one-path-constant-on-the-other": (LoopSpec.paper("P1").replace(network=NetworkSpec(
         ChannelSpec(Uniform(0.0, 0.1), 0.1), ChannelSpec(Constant(0.037), 0.2))), FOPID_P1),
+    # a period of 1000 ticks over 4400 s: past 2**32 / m, the schedule divides by m in floating point
+    "stable-plant-long-horizon-coarse-period": (LoopSpec.paper("P1").replace(
+        plant=TransferFunction([1.0], [1.0, 1.0], 0.2), grid=TimeGrid(1.0, 0.001, 4400.0),
+        network=NetworkSpec.symmetric(ChannelSpec(Uniform(0.0, 2.5), 0.1))), [0.3, 0.2, 0.0]),
     "biproper-plant": (LoopSpec.paper("P1").replace(plant=TransferFunction([0.5, 1.0], [1.0, 1.0], 0.2)),
                        [0.5, 0.5, 0.0]),  # D != 0
     "biproper-two-states": (LoopSpec.paper("P1").replace(

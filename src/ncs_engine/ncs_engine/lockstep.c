@@ -300,20 +300,6 @@ static inline i64 floor_div(i64 a, const Div *v)
     return q * v->m > a ? q - 1 : q;
 }
 
-/* What a lane's pass over its events needs. keys: the path's keys from the lane's own (keys + j,
- * so that packet q's is keys[4 q]); col: the lane's column of the schedule rows (held + j). The
- * passes are small functions of their own: inlined into the run, their loop kept its invariants
- * on the stack. */
-typedef struct {
-    const i64 *keys;
-    const uint8_t *evm; /* the path's event bytes (tso_scan4) */
-    int j;
-    i64 bias, d, m, K;
-    Div dv;
-    int32_t *col;
-    i64 *ovt, *ca_t, *ca_q, *n_ev;
-} LanePass;
-
 /* lane j's bits of 64 event bytes as one word, packet i at bit i: bit j of each byte moved to
  * its top bit, then gathered */
 static inline u64 ev_word(const uint8_t *ev, int j)
@@ -330,115 +316,129 @@ static inline __attribute__((always_inline)) i64 div_m(i64 a, const Div *dv, con
     return fast ? (i64)(((u64)a * dv->M) >> 32) : floor_div(a, dv);
 }
 
-/* the measurement events, oldest first: the row of the instant from which each is held (the last
- * of an instant wins; row K: past the horizon) */
-static inline __attribute__((always_inline)) void held_body(const LanePass *L, const int fast)
-{
-    const i64 *restrict keys = L->keys;
-    int32_t *restrict held = L->col;
-    const i64 bias = L->bias, m1 = L->m - 1, K = L->K, n_w = EV_BYTES(K) / 64;
-    const Div dv = L->dv;
-    for (i64 wi = 0; wi < n_w; wi++)
-        for (u64 w = ev_word(L->evm + 64 * wi, L->j); w; w &= w - 1) {
-            const i64 q = 64 * wi + __builtin_ctzll(w), kk = div_m(((keys[4 * q] + bias) >> KEY_BITS) + m1, &dv, fast);
-            held[SROW * (kk < K ? kk : K)] = (int32_t)(q + 1);
-        }
-}
-
-/* the command events, oldest first: the first landing in each period to its row (off, q), a
- * further one (rare) to the ovt list; the events themselves kept where keep. Returns the oldest
- * stamp any period reads, in periods back, at least lag. */
-static inline __attribute__((always_inline)) i64 commands_body(const LanePass *L, i64 lag, const int fast,
-                                                               const int keep)
-{
-    const i64 *restrict keys = L->keys;
-    int32_t *restrict row = L->col;
-    i64 *restrict ovt = L->ovt;
-    const i64 bias = L->bias, d = L->d, m = L->m, K = L->K;
-    const Div dv = L->dv;
-    i64 prev_k = -1, ie = 0;
-    const i64 n_w = EV_BYTES(K) / 64;
-    for (i64 wi = 0; wi < n_w; wi++)
-    for (u64 w = ev_word(L->evm + 64 * wi, L->j); w; w &= w - 1, ie++) {
-        const i64 q = 64 * wi + __builtin_ctzll(w), t = (keys[4 * q] + bias) >> KEY_BITS;
-        if (keep) {
-            L->ca_t[ie] = t;
-            L->ca_q[ie] = q;
-        }
-        const i64 tp = t + d, kp = div_m(tp, &dv, fast);
-        if (kp >= K)
-            continue; /* lands after the horizon (and so do the rest) */
-        const i64 off = tp - kp * m;
-        lag = kp - q > lag ? kp - q : lag;
-        if (__builtin_expect(kp == prev_k, 0)) {
-            row[SROW * kp + COL_RARE] = 1;
-            ovt[0] = kp;
-            ovt[1] = off;
-            ovt[2] = q;
-            ovt += 3;
-        } else {
-            row[SROW * kp + COL_OFF] = (int32_t)off;
-            row[SROW * kp + COL_Q] = (int32_t)q;
-        }
-        prev_k = kp;
-    }
-    ovt[0] = BIG;
-    *L->n_ev = ie;
-    if (keep) {
-        L->ca_t[ie] = BIG;
-        L->ca_q[ie] = -1;
-    }
-    return lag;
-}
-
-static __attribute__((noinline)) void held_fast(const LanePass *L) { held_body(L, 1); }
-static __attribute__((noinline)) void held_any(const LanePass *L) { held_body(L, 0); }
-static __attribute__((noinline)) i64 commands_fast(const LanePass *L, i64 lag) { return commands_body(L, lag, 1, 0); }
-static __attribute__((noinline)) i64 commands_any(const LanePass *L, i64 lag, int keep)
-{
-    return keep ? commands_body(L, lag, 0, 1) : commands_body(L, lag, 0, 0);
-}
+/* a lane's pass over its command events, between words of 64 packets */
+typedef struct {
+    i64 prev_k, ie, lag;
+    i64 *ovt;
+} CmdPass;
 
 /* _instants for four lanes, straight from the receiver scans: the schedule rows, the ovt lists,
  * the oldest value any period reads (lag), and the command events themselves where the ISCO of
- * the applied signal needs them */
-static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc, const uint8_t *ev_sc,
-                      const i64 *keys_ca, const uint8_t *ev_ca, int keep_events, Sched4 *S)
+ * the applied signal needs them (keep).
+ *
+ * The events come 64 packets at a time, every lane's measurement and command events of those
+ * packets in turn, so that the rows they write stay in the L1 cache (a packet's events land in
+ * its own period or later, within the delay bound). Each lane takes its events oldest first:
+ * the last measurement of an instant wins; the first command landing in a period goes to its
+ * row, a further one (rare) to the lane's ovt list. After a word, the rows before its end hold
+ * every measurement they will, and are filled forward. */
+static inline __attribute__((always_inline)) void instants_body(
+    i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *restrict keys_sc, const uint8_t *restrict ev_sc,
+    const i64 *restrict keys_ca, const uint8_t *restrict ev_ca, Sched4 *S, const int fast, const int keep)
 {
     /* the largest tick divided below: a packet arriving within the horizon, plus d and m */
     const Div dv = div_by(m, K * m + d + m);
     const __m128i none = _mm_set1_epi32(-1), vm = _mm_set1_epi32((int32_t)m), zero = _mm_setzero_si128();
+    int32_t *restrict rows = S->held;
     for (i64 k = 0; k < K; k++) {
-        _mm_storeu_si128((__m128i *)(S->held + SROW * k), none);
-        _mm_storeu_si128((__m128i *)(S->off + SROW * k), vm);
-        _mm_storeu_si128((__m128i *)(S->q + SROW * k), none);
-        _mm_storeu_si128((__m128i *)(S->rare + SROW * k), zero);
+        _mm_storeu_si128((__m128i *)(rows + SROW * k), none);
+        _mm_storeu_si128((__m128i *)(rows + SROW * k + COL_OFF), vm);
+        _mm_storeu_si128((__m128i *)(rows + SROW * k + COL_Q), none);
+        _mm_storeu_si128((__m128i *)(rows + SROW * k + COL_RARE), zero);
     }
-    /* the measurement held from each instant on */
-    for (int j = 0; j < 4; j++) {
-        i64 n_ev;
-        const LanePass L = {keys_sc + j, ev_sc, j, bias_sc, d, m, K, dv, S->held + j, NULL, NULL, NULL, &n_ev};
-        (dv.M ? held_fast : held_any)(&L);
-    }
+    CmdPass cp[4];
+    for (int j = 0; j < 4; j++)
+        cp[j] = (CmdPass){-1, 0, 0, S->ovt[j]};
     __m128i prev = zero, lag = zero;
-    for (i64 k = 0; k < K; k++) {
-        __m128i hk = _mm_loadu_si128((const __m128i *)(S->held + SROW * k));
-        prev = _mm_blendv_epi8(hk, prev, _mm_cmplt_epi32(hk, zero));
-        _mm_storeu_si128((__m128i *)(S->held + SROW * k), prev);
-        lag = _mm_max_epi32(lag, _mm_sub_epi32(_mm_set1_epi32((int32_t)(k + 1)), prev));
+    const i64 n_w = EV_BYTES(K) / 64, m1 = m - 1;
+    for (i64 wi = 0; wi < n_w; wi++) {
+        const i64 q0 = 64 * wi;
+        for (int j = 0; j < 4; j++) {
+            int32_t *restrict held = rows + j;
+            for (u64 w = ev_word(ev_sc + q0, j); w; w &= w - 1) {
+                const i64 q = q0 + __builtin_ctzll(w);
+                const i64 kk = div_m(((keys_sc[4 * q + j] + bias_sc) >> KEY_BITS) + m1, &dv, fast);
+                held[SROW * (kk < K ? kk : K)] = (int32_t)(q + 1); /* row K: past the horizon */
+            }
+        }
+        for (int j = 0; j < 4; j++) {
+            int32_t *restrict row = rows + j;
+            i64 prev_k = cp[j].prev_k, ie = cp[j].ie, lg = cp[j].lag;
+            i64 *restrict ovt = cp[j].ovt;
+            for (u64 w = ev_word(ev_ca + q0, j); w; w &= w - 1, ie++) {
+                const i64 q = q0 + __builtin_ctzll(w), t = (keys_ca[4 * q + j] + bias_ca) >> KEY_BITS;
+                if (keep) {
+                    S->ca_t[j][ie] = t;
+                    S->ca_q[j][ie] = q;
+                }
+                const i64 tp = t + d, kp = div_m(tp, &dv, fast);
+                if (kp >= K)
+                    continue; /* lands after the horizon (and so do the rest) */
+                const i64 off = tp - kp * m;
+                lg = kp - q > lg ? kp - q : lg;
+                if (__builtin_expect(kp == prev_k, 0)) {
+                    row[SROW * kp + COL_RARE] = 1;
+                    ovt[0] = kp;
+                    ovt[1] = off;
+                    ovt[2] = q;
+                    ovt += 3;
+                } else {
+                    row[SROW * kp + COL_OFF] = (int32_t)off;
+                    row[SROW * kp + COL_Q] = (int32_t)q;
+                }
+                prev_k = kp;
+            }
+            cp[j] = (CmdPass){prev_k, ie, lg, ovt};
+        }
+        /* the measurement held from each instant on */
+        const i64 k1 = q0 + 64 < K ? q0 + 64 : K;
+        for (i64 k = q0; k < k1; k++) {
+            __m128i hk = _mm_loadu_si128((const __m128i *)(rows + SROW * k));
+            prev = _mm_blendv_epi8(hk, prev, _mm_cmplt_epi32(hk, zero));
+            _mm_storeu_si128((__m128i *)(rows + SROW * k), prev);
+            lag = _mm_max_epi32(lag, _mm_sub_epi32(_mm_set1_epi32((int32_t)(k + 1)), prev));
+        }
     }
-    int32_t lg[4];
-    _mm_storeu_si128((__m128i *)lg, lag);
-    i64 max_lag = lg[0];
-    for (int j = 1; j < 4; j++)
-        max_lag = lg[j] > max_lag ? lg[j] : max_lag;
-    /* the commands landing in each period */
+    int32_t lgv[4];
+    _mm_storeu_si128((__m128i *)lgv, lag);
+    i64 max_lag = 0;
     for (int j = 0; j < 4; j++) {
-        const LanePass L = {keys_ca + j, ev_ca, j, bias_ca, d, m, K, dv, S->held + j, S->ovt[j],
-                            S->ca_t[j], S->ca_q[j], &S->n_ca[j]};
-        max_lag = dv.M && !keep_events ? commands_fast(&L, max_lag) : commands_any(&L, max_lag, keep_events);
+        max_lag = lgv[j] > max_lag ? lgv[j] : max_lag;
+        max_lag = cp[j].lag > max_lag ? cp[j].lag : max_lag;
+        cp[j].ovt[0] = BIG;
+        S->n_ca[j] = cp[j].ie;
+        if (keep) {
+            S->ca_t[j][cp[j].ie] = BIG;
+            S->ca_q[j][cp[j].ie] = -1;
+        }
     }
     S->lag = max_lag;
+}
+
+static __attribute__((noinline)) void instants_fast(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc,
+                                                    const uint8_t *ev_sc, const i64 *keys_ca, const uint8_t *ev_ca,
+                                                    Sched4 *S)
+{
+    instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, 1, 0);
+}
+
+static __attribute__((noinline)) void instants_any(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc,
+                                                   const uint8_t *ev_sc, const i64 *keys_ca, const uint8_t *ev_ca,
+                                                   Sched4 *S, int keep)
+{
+    if (keep)
+        instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, 0, 1);
+    else
+        instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, 0, 0);
+}
+
+static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc, const uint8_t *ev_sc,
+                      const i64 *keys_ca, const uint8_t *ev_ca, int keep_events, Sched4 *S)
+{
+    if (div_by(m, K * m + d + m).M && !keep_events)
+        instants_fast(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S);
+    else
+        instants_any(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, keep_events);
 }
 
 static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, i64 K, i64 d, double h,
