@@ -15,8 +15,9 @@
  *
  * Per group of four lanes: each path's packets are drawn for the four lanes at once (as vectors
  * where the delay law is uniform or constant, else lane by lane), both receivers' TSO scans run
- * four lanes per vector, the schedule rows are filled lane by lane (a group with the seeds of
- * the group before it reuses its schedules), then the four lanes step through the sampling
+ * four lanes per vector and mark each packet's hold changes in one byte, the schedule rows are
+ * made 64 packets at a time, each lane's events of those packets in turn (a group with the seeds
+ * of the group before it reuses its schedules), then the four lanes step through the sampling
  * periods together. A period in which more than one
  * command lands, or whose cost cannot be integrated in closed form, is finished lane by lane
  * (four of its ticks per vector) with the same operations as the numba kernel.
