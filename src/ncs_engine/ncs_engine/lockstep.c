@@ -15,10 +15,10 @@
  *
  * Per group of four lanes: each path's packets are drawn for the four lanes at once (as vectors
  * where the delay law is uniform or constant, else lane by lane), both receivers' TSO scans run
- * four lanes per vector and mark each packet's hold changes in one byte, the schedule rows are
- * made 64 packets at a time, each lane's events of those packets in turn (a group with the seeds
- * of the group before it reuses its schedules), then the four lanes step through the sampling
- * periods together. A period in which more than one
+ * four lanes per vector, in one pass, and mark each packet's hold changes in one byte, the
+ * schedule rows are made 64 packets at a time, each lane's events of those packets in turn (a
+ * group with the seeds of the group before it reuses its schedules), then the four lanes step
+ * through the sampling periods together. A period in which more than one
  * command lands, or whose cost cannot be integrated in closed form, is finished lane by lane
  * (four of its ticks per vector) with the same operations as the numba kernel.
  *
@@ -220,35 +220,48 @@ static void packet_arrivals4x2(const i64 seed[4], const Path *a, const Path *b, 
 #undef BOTH
 }
 
-/* receiver_events with the TSO buffer, four lanes at once (see channel.py for the argument):
- * the counts of each lane, and its hold changes as one byte per packet: bit j of evm[q] is set
- * where packet q changes what lane j holds (evm padded with zeros to EV_BYTES(n)) */
-static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts[4][5], uint8_t *evm)
+/* receiver_events with the TSO buffer, four lanes at once (see channel.py for the argument),
+ * scanning the packets newest first: the counts of each lane, and its hold changes as one byte
+ * per packet (bit j of ev[q] set where packet q changes what lane j holds; ev padded with zeros
+ * to EV_BYTES(n)). Per lane: the smallest key and tick of the later packets, and the packets
+ * lost, lost or late, and not accepted (a key above the newest accepted: lost ones are BIG, late
+ * ones above late_m1, and min_key <= late_m1). */
+typedef struct {
+    __m256i vbias, late_m1, min_key, min_tick, n_drop, n_over, n_gt;
+} Tso;
+
+static inline Tso tso_init(i64 n_ticks, i64 bias)
 {
-    const i64 late_key = (n_ticks << KEY_BITS) - bias;
-    const __m256i vbias = _mm256_set1_epi64x(bias), vbig = _mm256_set1_epi64x(BIG), zero = _mm256_setzero_si256();
-    const __m256i late_m1 = _mm256_set1_epi64x(late_key - 1);
-    __m256i min_key = late_m1, min_tick = _mm256_set1_epi64x(n_ticks);
-    /* per lane: packets lost, lost or late, and not accepted (a key above the newest accepted:
-     * lost ones are BIG, late ones above late_m1, and min_key <= late_m1) */
-    __m256i n_drop = zero, n_over = zero, n_gt = zero;
-    memset(evm + n, 0, (size_t)(EV_BYTES(n) - n));
-    for (i64 q = n - 1; q >= 0; q--) {
-        __m256i kq = _mm256_loadu_si256((const __m256i *)(keys4 + 4 * q));
-        __m256i t = _mm256_srli_epi64(_mm256_add_epi64(kq, vbias), KEY_BITS); /* kq + bias >= 0 */
-        n_drop = _mm256_sub_epi64(n_drop, _mm256_cmpeq_epi64(kq, vbig));
-        n_over = _mm256_sub_epi64(n_over, _mm256_cmpgt_epi64(kq, late_m1));
-        __m256i gt = _mm256_cmpgt_epi64(kq, min_key);
-        n_gt = _mm256_sub_epi64(n_gt, gt);
-        min_key = _mm256_blendv_epi8(kq, min_key, gt);
-        __m256i ev = _mm256_cmpgt_epi64(min_tick, t);
-        min_tick = _mm256_blendv_epi8(min_tick, t, ev);
-        evm[q] = (uint8_t)_mm256_movemask_pd(_mm256_castsi256_pd(ev));
-    }
+    Tso s;
+    const __m256i zero = _mm256_setzero_si256();
+    s.vbias = _mm256_set1_epi64x(bias);
+    s.late_m1 = _mm256_set1_epi64x((n_ticks << KEY_BITS) - bias - 1);
+    s.min_key = s.late_m1;
+    s.min_tick = _mm256_set1_epi64x(n_ticks);
+    s.n_drop = s.n_over = s.n_gt = zero;
+    return s;
+}
+
+/* packet q of four lanes through the TSO buffer: its byte of hold changes */
+static inline __attribute__((always_inline)) uint8_t tso_step(Tso *s, __m256i kq, __m256i vbig)
+{
+    __m256i t = _mm256_srli_epi64(_mm256_add_epi64(kq, s->vbias), KEY_BITS); /* kq + bias >= 0 */
+    s->n_drop = _mm256_sub_epi64(s->n_drop, _mm256_cmpeq_epi64(kq, vbig));
+    s->n_over = _mm256_sub_epi64(s->n_over, _mm256_cmpgt_epi64(kq, s->late_m1));
+    __m256i gt = _mm256_cmpgt_epi64(kq, s->min_key);
+    s->n_gt = _mm256_sub_epi64(s->n_gt, gt);
+    s->min_key = _mm256_blendv_epi8(kq, s->min_key, gt);
+    __m256i ev = _mm256_cmpgt_epi64(s->min_tick, t);
+    s->min_tick = _mm256_blendv_epi8(s->min_tick, t, ev);
+    return (uint8_t)_mm256_movemask_pd(_mm256_castsi256_pd(ev));
+}
+
+static void tso_counts(const Tso *s, i64 n, i64 counts[4][5])
+{
     i64 acc[4], drop[4], late[4];
-    _mm256_storeu_si256((__m256i *)acc, _mm256_sub_epi64(_mm256_set1_epi64x(n), n_gt));
-    _mm256_storeu_si256((__m256i *)drop, n_drop);
-    _mm256_storeu_si256((__m256i *)late, _mm256_sub_epi64(n_over, n_drop));
+    _mm256_storeu_si256((__m256i *)acc, _mm256_sub_epi64(_mm256_set1_epi64x(n), s->n_gt));
+    _mm256_storeu_si256((__m256i *)drop, s->n_drop);
+    _mm256_storeu_si256((__m256i *)late, _mm256_sub_epi64(s->n_over, s->n_drop));
     for (int j = 0; j < 4; j++) {
         counts[j][0] = n;
         counts[j][1] = drop[j];
@@ -256,6 +269,22 @@ static void tso_scan4(const i64 *keys4, i64 n, i64 n_ticks, i64 bias, i64 counts
         counts[j][3] = acc[j];
         counts[j][4] = late[j];
     }
+}
+
+/* both receivers in one reverse pass (two independent chains in flight) */
+static void tso_scan4x2(const i64 *keys_a, const i64 *keys_b, i64 n, i64 n_ticks, i64 bias_a, i64 bias_b,
+                        i64 counts_a[4][5], i64 counts_b[4][5], uint8_t *ev_a, uint8_t *ev_b)
+{
+    const __m256i vbig = _mm256_set1_epi64x(BIG);
+    Tso a = tso_init(n_ticks, bias_a), b = tso_init(n_ticks, bias_b);
+    memset(ev_a + n, 0, (size_t)(EV_BYTES(n) - n));
+    memset(ev_b + n, 0, (size_t)(EV_BYTES(n) - n));
+    for (i64 q = n - 1; q >= 0; q--) {
+        ev_a[q] = tso_step(&a, _mm256_loadu_si256((const __m256i *)(keys_a + 4 * q)), vbig);
+        ev_b[q] = tso_step(&b, _mm256_loadu_si256((const __m256i *)(keys_b + 4 * q)), vbig);
+    }
+    tso_counts(&a, n, counts_a);
+    tso_counts(&b, n, counts_b);
 }
 
 /* ---------------------------------------------------------- four lanes' schedules (kernel.py) */
@@ -447,16 +476,14 @@ static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, 
 {
     const i64 n_ticks = K * m;
     const i64 bias_sc = sc->exclusive ? KEY_ONE : KEY_ONE - 1, bias_ca = ca->exclusive ? KEY_ONE : KEY_ONE - 1;
-    i64 cnt[4][5];
+    i64 cnt_sc[4][5], cnt_ca[4][5];
     i64 *keys_ca = keys4 + 4 * K;
     uint8_t *ev_ca = evm + EV_BYTES(K);
     packet_arrivals4x2(seed, sc, ca, K, m, h, keys4, keys_ca);
-    tso_scan4(keys4, K, n_ticks, bias_sc, cnt, evm);
-    for (int j = 0; j < 4; j++)
-        memcpy(S->counts[j][0], cnt[j], sizeof cnt[j]);
-    tso_scan4(keys_ca, K, n_ticks, bias_ca, cnt, ev_ca);
+    tso_scan4x2(keys4, keys_ca, K, n_ticks, bias_sc, bias_ca, cnt_sc, cnt_ca, evm, ev_ca);
     for (int j = 0; j < 4; j++) {
-        memcpy(S->counts[j][1], cnt[j], sizeof cnt[j]);
+        memcpy(S->counts[j][0], cnt_sc[j], sizeof cnt_sc[j]);
+        memcpy(S->counts[j][1], cnt_ca[j], sizeof cnt_ca[j]);
         S->seed[j] = seed[j];
     }
     instants4(m, K, d, bias_sc, bias_ca, keys4, evm, keys_ca, ev_ca, keep_events, S);
