@@ -36,6 +36,7 @@
 #define KEY_ONE (INT64_C(1) << KEY_BITS)
 #define BIG (INT64_C(1) << 62)
 #define SAFE (1.0 + 1e-9)
+#define SIGN64 UINT64_C(0x8000000000000000)
 #define NZ 12
 #define CTL_ROW 50 /* per controller: D, diagonal[12], B[12], C[12], A[1, 0], subdiagonal A[i, i-1] [12] */
 #define SROW 16  /* int32 per period in a schedule row: held, off, q, rare of four lanes */
@@ -86,7 +87,9 @@ static int vec_ok(const Path *p, double h)
     const double hi = p->qtable[0] > p->qtable[1] ? p->qtable[0] : p->qtable[1];
     const double span = fabs(p->qtable[1] - p->qtable[0]);
     /* span 2**-32 must be normal (or zero) for u span = v (span 2**-32), see vdraw_step */
-    return p->n_tr == 0 && p->n_q == 1 && hi * ((double)KEY_ONE / h) < 0x1p51 && (span == 0.0 || span > 0x1p-960);
+    /* thr < 2**32 for the loss test on the whole draw (vdraw_step) */
+    return p->n_tr == 0 && p->n_q == 1 && hi * ((double)KEY_ONE / h) < 0x1p51 && (span == 0.0 || span > 0x1p-960)
+           && p->thr >= 0 && p->thr < (INT64_C(1) << 32);
 }
 
 /* seed four lanes' streams of a path; their first draw (the trace offset) is taken */
@@ -111,7 +114,7 @@ static VDraw vdraw_init(const i64 seed[4], const Path *p, double h)
     v.s1 = _mm256_setr_epi64x((i64)st[0][1], (i64)st[1][1], (i64)st[2][1], (i64)st[3][1]);
     v.s2 = _mm256_setr_epi64x((i64)st[0][2], (i64)st[1][2], (i64)st[2][2], (i64)st[3][2]);
     v.s3 = _mm256_setr_epi64x((i64)st[0][3], (i64)st[1][3], (i64)st[2][3], (i64)st[3][3]);
-    v.thr = _mm256_set1_epi64x(p->thr);
+    v.thr = _mm256_set1_epi64x((i64)(((u64)p->thr << 32) ^ SIGN64));
     v.q0 = _mm256_set1_pd(p->qtable[0]);
     v.span32 = _mm256_set1_pd((p->qtable[1] - p->qtable[0]) * 0x1p-32);
     v.scale = _mm256_set1_pd((double)KEY_ONE / h);
@@ -134,7 +137,9 @@ static inline __attribute__((always_inline)) __m256i vdraw_step(VDraw *v, __m256
     v->s0 = _mm256_xor_si256(v->s0, v->s3);
     v->s2 = _mm256_xor_si256(v->s2, t);
     v->s3 = _mm256_or_si256(_mm256_slli_epi64(v->s3, 45), _mm256_srli_epi64(v->s3, 19));
-    __m256i lost = _mm256_cmpgt_epi64(v->thr, _mm256_srli_epi64(z, 32));
+    /* lost where (z >> 32) < thr, that is z < thr 2**32 unsigned: signed after flipping the top
+     * bits (no shift: on some cores the vector shifts share one unit) */
+    __m256i lost = _mm256_cmpgt_epi64(v->thr, _mm256_xor_si256(z, _mm256_set1_epi64x((i64)SIGN64)));
     /* v = (double)(z & 0xFFFFFFFF), exactly: 2**52 + v has v in its mantissa. The kernel's
      * u span, u = v 2**-32, is v (span 2**-32): both are the real v span 2**-32 rounded once,
      * as scaling by 2**-32 is exact (vec_ok: span 2**-32 is normal). q0 + 0 is the identity
