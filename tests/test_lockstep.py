@@ -112,6 +112,35 @@ def test_controllers_of_every_kind_in_one_batch(shared):
     assert set(kinds.tolist()) == {lockstep.DIAGONAL, lockstep.BIDIAGONAL}
 
 
+@pytest.mark.parametrize("gains", [PID_P1, FOPID_P1], ids=["pid", "fopid-diagonal"])
+def test_controllers_that_weight_their_states(gains):
+    """The partial-fraction controllers weight every state by 1 in the output, and the kernel then
+    adds the states without multiplying (1 x = x, so the numbers do not move). The same
+    controllers with each state scaled (B / 2, C x 2), alone and in the groups of four of the
+    plain ones, take the multiplying loop: the same numbers as the numba kernel, and J within
+    rounding (1e-9 relative) of the plain controllers'."""
+    from ncs_controller import DiscreteController
+    loop = LoopSpec.paper("P1")
+    plain = eng.controllers_for(loop, np.array([gains], float))[0]
+    scaled = DiscreteController(plain.Ad, plain.Bd / 2.0, plain.Cd * 2.0, plain.Dd, plain.Ts, plain.modal)
+    assert np.all(plain.Cd[:plain.n] == 1.0) and np.all(scaled.Cd == 2.0)
+    seeds = np.arange(24)
+    cidx = np.array([0, 1, 1, 1] * 3 + [0] * 12)  # groups with one scaled lane, then all scaled
+    p = np.repeat(np.asarray(gains, float)[None, :], seeds.size, axis=0)
+    taken = []
+    real = lockstep.run
+    lockstep.run = lambda *a, **k: (taken.append(1), real(*a, **k))[1]
+    try:
+        b = eng.run_prepared(loop, p, seeds, [scaled, plain], cidx, full_metrics=False)
+    finally:
+        lockstep.run = real
+    a = eng.run_prepared(loop, p, seeds, [scaled, plain], cidx, full_metrics=False, use_lockstep=False)
+    assert taken
+    assert np.array_equal(a.metrics, b.metrics, equal_nan=True) and np.array_equal(a.counts, b.counts)
+    base = eng.run_prepared(loop, p, seeds, [plain], np.zeros(seeds.size, int), full_metrics=False)
+    assert np.allclose(b.J, base.J, rtol=1e-9, atol=0)
+
+
 def test_trace_delays_take_the_one_lane_draws(tmp_path):
     f = tmp_path / "trace.txt"
     f.write_text("\n".join(str(v) for v in np.random.default_rng(3).uniform(0, 0.1, 997)) + "\nnan\n")

@@ -591,8 +591,8 @@ static inline __m256d vabs(__m256d v) { return _mm256_andnot_pd(_mm256_set1_pd(-
 /* four lanes through every sampling period (two: a second plant state; kind: the controller's);
  * ctl[j]: lane j's CTL_ROW numbers; out[j]: t_div, ua, x0, x1, s_isco, s_itae_lin */
 static inline __attribute__((always_inline)) void periods4_body(
-    const Plant *P, const int two, const int kind, const Sched4 *S, const double *const ctl[4], double *ysx,
-    double *uc, i64 mask, double *a_itae /* 4 x m */, double *yb, double out[4][8])
+    const Plant *P, const int two, const int kind, const int unit_c, const Sched4 *S, const double *const ctl[4],
+    double *ysx, double *uc, i64 mask, double *a_itae /* 4 x m */, double *yb, double out[4][8])
 {
     const i64 m = P->m, K = P->K;
     const double mm1 = 0.5 * (double)m * (double)(m - 1);
@@ -652,7 +652,8 @@ static inline __attribute__((always_inline)) void periods4_body(
         const __m256d e = SUB(r, yh);
         __m256d u;
         if (kind == 0) {
-            u = ADD(ADD(MUL(dd, e), MUL(ca3, xa)), MUL(cb3, xb));
+            /* unit_c: every output weight 1 (or 0 on a state that stays +0), and 1 x = x exactly */
+            u = unit_c ? ADD(ADD(MUL(dd, e), xa), xb) : ADD(ADD(MUL(dd, e), MUL(ca3, xa)), MUL(cb3, xb));
             xb = ADD(ADD(MUL(cb0, xb), MUL(cb1, xa)), MUL(cb2, e));
             xa = ADD(MUL(ca0, xa), MUL(ca2, e));
         } else if (kind == 2) {
@@ -664,6 +665,13 @@ static inline __attribute__((always_inline)) void periods4_body(
                 z[i] = ADD(ADD(MUL(za[i], z[i]), MUL(zs[i], z[i - 1])), MUL(zb[i], e));
             if (nc > 0)
                 z[0] = ADD(MUL(za[0], z[0]), MUL(zb[0], e));
+        } else if (unit_c) {
+            __m256d s03 = ADD(ADD(z[0], z[1]), ADD(z[2], z[3]));
+            __m256d s47 = ADD(ADD(z[4], z[5]), ADD(z[6], z[7]));
+            __m256d s8b = ADD(ADD(z[8], z[9]), ADD(z[10], z[11]));
+            u = ADD(MUL(dd, e), ADD(ADD(s03, s47), s8b));
+            for (int i = 0; i < NZ; i++)
+                z[i] = ADD(MUL(za[i], z[i]), MUL(zb[i], e));
         } else {
             __m256d s03 = ADD(ADD(MUL(zc[0], z[0]), MUL(zc[1], z[1])), ADD(MUL(zc[2], z[2]), MUL(zc[3], z[3])));
             __m256d s47 = ADD(ADD(MUL(zc[4], z[4]), MUL(zc[5], z[5])), ADD(MUL(zc[6], z[6]), MUL(zc[7], z[7])));
@@ -762,24 +770,53 @@ static inline __attribute__((always_inline)) void periods4_body(
 }
 
 /* the period loop specialised, so that each variant keeps only its own state in registers */
-#define PERIODS4(NAME, TWO, KIND) \
+#define PERIODS4(NAME, TWO, KIND, UNIT) \
     static void NAME(const Plant *P, const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, \
                      i64 mask, double *a_itae, double *yb, double out[4][8]) \
-    { periods4_body(P, TWO, KIND, S, ctl, ysx, uc, mask, a_itae, yb, out); }
-PERIODS4(periods4_1s, 0, 0)
-PERIODS4(periods4_2s, 1, 0)
-PERIODS4(periods4_1m, 0, 1)
-PERIODS4(periods4_2m, 1, 1)
-PERIODS4(periods4_1g, 0, 2)
-PERIODS4(periods4_2g, 1, 2)
+    { periods4_body(P, TWO, KIND, UNIT, S, ctl, ysx, uc, mask, a_itae, yb, out); }
+PERIODS4(periods4_1s, 0, 0, 0)
+PERIODS4(periods4_2s, 1, 0, 0)
+PERIODS4(periods4_1m, 0, 1, 0)
+PERIODS4(periods4_2m, 1, 1, 0)
+PERIODS4(periods4_1g, 0, 2, 0)
+PERIODS4(periods4_2g, 1, 2, 0)
+PERIODS4(periods4_1su, 0, 0, 1)
+PERIODS4(periods4_2su, 1, 0, 1)
+PERIODS4(periods4_1mu, 0, 1, 1)
+PERIODS4(periods4_2mu, 1, 1, 1)
+
+/* whether every controller state of the four lanes has output weight 1, or 0 on a state whose
+ * inputs are all 0 (it stays +0): the partial-fraction form's, where u adds the states as they
+ * are (1 x is x, 0 (+0) is +0). Kinds 0 and 1 only. */
+static int unit_outputs(const double *const ctl[4], int kind)
+{
+    for (int j = 0; j < 4; j++) {
+        const double *c = ctl[j];
+        if (kind == 0) {
+            /* state a: A[0,0] = c[1], B[0] = c[13], C[0] = c[25]; state b: A[1,1] = c[2],
+             * A[1,0] = c[37], B[1] = c[14], C[1] = c[26] */
+            if (!(c[25] == 1.0 || (c[25] == 0.0 && c[1] == 0.0 && c[13] == 0.0)))
+                return 0;
+            if (!(c[26] == 1.0 || (c[26] == 0.0 && c[2] == 0.0 && c[37] == 0.0 && c[14] == 0.0)))
+                return 0;
+        } else {
+            for (int i = 0; i < NZ; i++)
+                if (!(c[25 + i] == 1.0 || (c[25 + i] == 0.0 && c[1 + i] == 0.0 && c[13 + i] == 0.0)))
+                    return 0;
+        }
+    }
+    return 1;
+}
 
 static void periods4(const Plant *P, const Sched4 *S, const double *const ctl[4], double *ysx, double *uc, i64 mask,
                      double *a_itae, double *yb, double out[4][8])
 {
-    static void (*const fn[2][3])(const Plant *, const Sched4 *, const double *const[4], double *, double *, i64,
-                                  double *, double *, double[4][8]) = {{periods4_1s, periods4_1m, periods4_1g},
-                                                                      {periods4_2s, periods4_2m, periods4_2g}};
-    fn[P->two ? 1 : 0][P->kind](P, S, ctl, ysx, uc, mask, a_itae, yb, out);
+    typedef void (*Fn)(const Plant *, const Sched4 *, const double *const[4], double *, double *, i64, double *,
+                       double *, double[4][8]);
+    static const Fn fn[2][3][2] = {{{periods4_1s, periods4_1su}, {periods4_1m, periods4_1mu}, {periods4_1g, periods4_1g}},
+                                   {{periods4_2s, periods4_2su}, {periods4_2m, periods4_2mu}, {periods4_2g, periods4_2g}}};
+    const int unit = P->kind != 2 && unit_outputs(ctl, (int)P->kind);
+    fn[P->two ? 1 : 0][P->kind][unit](P, S, ctl, ysx, uc, mask, a_itae, yb, out);
 }
 
 /* ---------------------------------------------------------------------------------- the run */
