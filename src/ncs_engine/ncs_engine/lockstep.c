@@ -23,8 +23,9 @@
  * (four of its ticks per vector) with the same operations as the numba kernel.
  *
  * Where an operation here differs from the numba kernel's, the comment beside it says why the
- * result is the same (the vector draws fold the scaling by 2**-32 into the span; a lost packet's
- * key is BIG rather than -1, so that the TSO scan needs no blend).
+ * result is the same: the vector draws fold the scaling by 2**-32 into the span and test the
+ * loss on the whole 64-bit draw; a lost packet's key is BIG rather than -1, so that the TSO scan
+ * needs no blend; controllers whose output weights are all 1 add their states unmultiplied.
  */
 #include <immintrin.h>
 #include <math.h>
@@ -37,6 +38,7 @@
 #define BIG (INT64_C(1) << 62)
 #define SAFE (1.0 + 1e-9)
 #define SIGN64 UINT64_C(0x8000000000000000)
+#define MAGIC INT64_C(0x4330000000000000) /* the bits of the double 2**52 + i are MAGIC + i, 0 <= i < 2**52 */
 #define NZ 12
 #define CTL_ROW 50 /* per controller: D, diagonal[12], B[12], C[12], A[1, 0], subdiagonal A[i, i-1] [12] */
 #define SROW 16  /* int32 per period in a schedule row: held, off, q, rare of four lanes */
@@ -86,8 +88,8 @@ static int vec_ok(const Path *p, double h)
 {
     const double hi = p->qtable[0] > p->qtable[1] ? p->qtable[0] : p->qtable[1];
     const double span = fabs(p->qtable[1] - p->qtable[0]);
-    /* span 2**-32 must be normal (or zero) for u span = v (span 2**-32), see vdraw_step */
-    /* thr < 2**32 for the loss test on the whole draw (vdraw_step) */
+    /* vdraw_step needs span 2**-32 normal or zero (u span = v (span 2**-32)) and thr < 2**32 (the
+     * loss test on the whole draw) */
     return p->n_tr == 0 && p->n_q == 1 && hi * ((double)KEY_ONE / h) < 0x1p51 && (span == 0.0 || span > 0x1p-960)
            && p->thr >= 0 && p->thr < (INT64_C(1) << 32);
 }
@@ -120,9 +122,6 @@ static VDraw vdraw_init(const i64 seed[4], const Path *p, double h)
     v.scale = _mm256_set1_pd((double)KEY_ONE / h);
     return v;
 }
-
-/* the bits of the double 2**52 + i are MAGIC + i, for 0 <= i < 2**52 */
-#define MAGIC INT64_C(0x4330000000000000)
 
 /* packet k of four lanes: xoshiro256+ step, loss, delay, arrival key (BIG if lost); base_m is
  * k m 2**20 - MAGIC */
@@ -363,7 +362,7 @@ typedef struct {
  *
  * The events come 64 packets at a time, every lane's measurement and command events of those
  * packets in turn, so that the rows they write stay in the L1 cache (a packet's events land in
- * its own period or later, within the delay bound). Each lane takes its events oldest first:
+ * its own period or later: delays are not negative). Each lane takes its events oldest first:
  * the last measurement of an instant wins; the first command landing in a period goes to its
  * row, a further one (rare) to the lane's ovt list. After a word, the rows before its end hold
  * every measurement they will, and are filled forward. */
