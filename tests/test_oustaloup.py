@@ -132,3 +132,34 @@ def test_fast_realisation_equals_state_space_path(x, mode, method, monkeypatch):
     assert np.allclose(H(fast), H(slow), rtol=1e-8)
     # O(n) form except for a repeated pole off the origin (direct mode, lambda = 2: two lags at wb)
     assert fast.modal or (mode == "direct" and x[3] == 2)
+
+
+def _cancelled_by_search(f: OustaloupFilter):
+    """reduced()'s rule, without its shortcut: every zero/pole pair within 1e-12 relative cancels."""
+    zs, ps = f._corners(-1.0), f._corners(+1.0)
+    for z in list(zs):
+        for p in ps:
+            if abs(z - p) <= 1e-12 * max(z, p):
+                zs.remove(z)
+                ps.remove(p)
+                break
+    return zs, ps
+
+
+REDUCE_CASES = [(1.0, 2, 1e-2, 1e2), (-1.0, 2, 1e-2, 1e2), (1.0 - 1e-14, 2, 1e-2, 1e2), (0.0, 3, 1e-3, 1e3),
+                (0.5, 2, 1e-2, 1e2), (0.999999, 2, 1e-2, 1e2), (0.5, 1, 1.0, 1.0 + 1e-9), (-0.3, 4, 0.1, 0.1 + 1e-8)]
+
+
+@pytest.mark.parametrize("gamma, N, wb, wh", REDUCE_CASES, ids=[f"g{g}-N{n}-band{wh / wb:.3g}" for g, n, wb, wh in REDUCE_CASES])
+def test_reduced_cancels_exactly_the_coincident_pairs(gamma, N, wb, wh):
+    """reduced() skips its pair search where no pair can come close (gamma far from an integer
+    for the band's width); it returns what the search returns, bit for bit: for gamma = +-1 one
+    lag or lead (2N pairs cancel), for gamma = 0 nothing, otherwise all 2N+1 pairs, also in a
+    band so narrow that the search must run."""
+    f = OustaloupFilter(gamma, N, wb, wh)
+    zs, ps, k = f.reduced()
+    assert (zs, ps) == _cancelled_by_search(f) and k == f.gain
+    if abs(gamma) == 1.0:
+        assert len(zs) == len(ps) == 1
+    elif gamma == 0.0:
+        assert zs == ps == []

@@ -210,9 +210,9 @@ class FOPID:
                 ps = [q for q in ps if q != 0.0]
             z = np.array(zs)
             p = np.array(ps)
-            if p.size > 1:
-                ps_ = np.sort(p)
-                if np.any(np.diff(ps_) <= 1e-6 * np.maximum(ps_[1:], 1e-9)):
+            if len(ps) > 1:  # (short lists: plain floats, the same operations as numpy's)
+                srt = sorted(ps)
+                if any(b - a <= 1e-6 * max(b, 1e-9) for a, b in zip(srt, srt[1:])):
                     return None  # repeated (or nearly repeated) poles: state-space path
             if p.size == 0:
                 k0, rho = k, np.zeros(0)

@@ -13,6 +13,7 @@ fractional remainder by :mod:`ncs_controller.fopid`.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,11 @@ class OustaloupFilter:
         """Zeros, poles and gain with coincident pole/zero pairs cancelled (exact for gamma = +-1,
         where Oustaloup's filter collapses to one lag or lead; nothing cancels otherwise)."""
         zs, ps = self._corners(-1.0), self._corners(+1.0)
+        # w'_k / w_j = (wh/wb)^((k - j - gamma)/(2N+1)): no pair can come within the 1e-12 below
+        # unless gamma is within about 1e-12 (2N+1) / ln(wh/wb) of an integer; skip the search
+        # where it is a thousand times further
+        if abs(self.gamma - round(self.gamma)) * math.log(self.wh / self.wb) / self.order > 1e-9:
+            return zs, ps, self.gain
         for z in list(zs):
             for p in ps:
                 if abs(z - p) <= 1e-12 * max(z, p):

@@ -13,9 +13,12 @@ from .errors import NCSTypeError, NCSValueError  # noqa: F401  (re-exported)
 def real(name: str, value: Any, *, lo: float | None = None, hi: float | None = None,
          lo_open: bool = False, hi_open: bool = False) -> float:
     """Return ``value`` as a finite float inside the given bounds, or raise."""
-    if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
+    if type(value) is float:  # the common case, without the abstract-class checks
+        v = value
+    elif isinstance(value, bool) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
         raise NCSTypeError(name, "a real number", value)
-    v = float(value)
+    else:
+        v = float(value)
     finite = math.isfinite(v)
     if finite and (lo is None or v > lo or (v == lo and not lo_open)) \
             and (hi is None or v < hi or (v == hi and not hi_open)):
