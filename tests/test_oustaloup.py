@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from ncs_controller import FOPID, OustaloupFilter, OustaloupOptions
+from ncs_controller.oustaloup import cancel_coincident
 from ncs_core.errors import NCSValueError
 
 GAMMAS = [-1.0, -0.9, -0.5, -0.1, 0.3, 0.77, 1.0]
@@ -134,18 +135,6 @@ def test_fast_realisation_equals_state_space_path(x, mode, method, monkeypatch):
     assert fast.modal or (mode == "direct" and x[3] == 2)
 
 
-def _cancelled_by_search(f: OustaloupFilter):
-    """reduced()'s rule, without its shortcut: every zero/pole pair within 1e-12 relative cancels."""
-    zs, ps = f._corners(-1.0), f._corners(+1.0)
-    for z in list(zs):
-        for p in ps:
-            if abs(z - p) <= 1e-12 * max(z, p):
-                zs.remove(z)
-                ps.remove(p)
-                break
-    return zs, ps
-
-
 REDUCE_CASES = [(1.0, 2, 1e-2, 1e2), (-1.0, 2, 1e-2, 1e2), (1.0 - 1e-14, 2, 1e-2, 1e2), (0.0, 3, 1e-3, 1e3),
                 (0.5, 2, 1e-2, 1e2), (0.999999, 2, 1e-2, 1e2), (0.5, 1, 1.0, 1.0 + 1e-9), (-0.3, 4, 0.1, 0.1 + 1e-8)]
 
@@ -158,7 +147,7 @@ def test_reduced_cancels_exactly_the_coincident_pairs(gamma, N, wb, wh):
     band so narrow that the search must run."""
     f = OustaloupFilter(gamma, N, wb, wh)
     zs, ps, k = f.reduced()
-    assert (zs, ps) == _cancelled_by_search(f) and k == f.gain
+    assert (zs, ps) == cancel_coincident(f._corners(-1.0), f._corners(+1.0)) and k == f.gain
     if abs(gamma) == 1.0:
         assert len(zs) == len(ps) == 1
     elif gamma == 0.0:

@@ -23,6 +23,18 @@ from ncs_core.errors import NCSValueError
 from ncs_core.lti import StateSpace, first_order, gain, series
 
 
+def cancel_coincident(zs: list[float], ps: list[float]) -> tuple[list[float], list[float]]:
+    """The zeros and poles left when every zero/pole pair within 1e-12 relative cancels (the
+    lists are changed in place)."""
+    for z in list(zs):
+        for p in ps:
+            if abs(z - p) <= 1e-12 * max(z, p):
+                zs.remove(z)
+                ps.remove(p)
+                break
+    return zs, ps
+
+
 @dataclass(frozen=True)
 class OustaloupFilter:
     """Zeros ``w'_k``, poles ``w_k`` (as positive corner frequencies, rad/s) and gain ``K``."""
@@ -76,13 +88,7 @@ class OustaloupFilter:
         # where it is a thousand times further
         if abs(self.gamma - round(self.gamma)) * math.log(self.wh / self.wb) / self.order > 1e-9:
             return zs, ps, self.gain
-        for z in list(zs):
-            for p in ps:
-                if abs(z - p) <= 1e-12 * max(z, p):
-                    zs.remove(z)
-                    ps.remove(p)
-                    break
-        return zs, ps, self.gain
+        return (*cancel_coincident(zs, ps), self.gain)
 
     def state_space(self) -> StateSpace:
         """Cascade of first-order sections of :meth:`reduced`."""

@@ -368,10 +368,9 @@ typedef struct {
  * every measurement they will, and are filled forward. */
 static inline __attribute__((always_inline)) void instants_body(
     i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *restrict keys_sc, const uint8_t *restrict ev_sc,
-    const i64 *restrict keys_ca, const uint8_t *restrict ev_ca, Sched4 *S, const int fast, const int keep)
+    const i64 *restrict keys_ca, const uint8_t *restrict ev_ca, Sched4 *S, const Div dv, const int fast,
+    const int keep)
 {
-    /* the largest tick divided below: a packet arriving within the horizon, plus d and m */
-    const Div dv = div_by(m, K * m + d + m);
     const __m128i none = _mm_set1_epi32(-1), vm = _mm_set1_epi32((int32_t)m), zero = _mm_setzero_si128();
     int32_t *restrict rows = S->held;
     for (i64 k = 0; k < K; k++) {
@@ -451,28 +450,30 @@ static inline __attribute__((always_inline)) void instants_body(
 
 static __attribute__((noinline)) void instants_fast(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc,
                                                     const uint8_t *ev_sc, const i64 *keys_ca, const uint8_t *ev_ca,
-                                                    Sched4 *S)
+                                                    Sched4 *S, Div dv)
 {
-    instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, 1, 0);
+    instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, dv, 1, 0);
 }
 
 static __attribute__((noinline)) void instants_any(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc,
                                                    const uint8_t *ev_sc, const i64 *keys_ca, const uint8_t *ev_ca,
-                                                   Sched4 *S, int keep)
+                                                   Sched4 *S, Div dv, int keep)
 {
     if (keep)
-        instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, 0, 1);
+        instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, dv, 0, 1);
     else
-        instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, 0, 0);
+        instants_body(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, dv, 0, 0);
 }
 
 static void instants4(i64 m, i64 K, i64 d, i64 bias_sc, i64 bias_ca, const i64 *keys_sc, const uint8_t *ev_sc,
                       const i64 *keys_ca, const uint8_t *ev_ca, int keep_events, Sched4 *S)
 {
-    if (div_by(m, K * m + d + m).M && !keep_events)
-        instants_fast(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S);
+    /* the largest tick divided: a packet arriving within the horizon, plus d and m */
+    const Div dv = div_by(m, K * m + d + m);
+    if (dv.M && !keep_events)
+        instants_fast(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, dv);
     else
-        instants_any(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, keep_events);
+        instants_any(m, K, d, bias_sc, bias_ca, keys_sc, ev_sc, keys_ca, ev_ca, S, dv, keep_events);
 }
 
 static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, i64 K, i64 d, double h,
