@@ -1,61 +1,171 @@
-"""The distributed testbed's speed, beside the in-process engine on the same lanes, in one run.
+"""The distributed testbed's speed, beside the in-process engine, in one run.
 
-    .venv/bin/python bench/bench_ros.py [--lanes 100] [--horizon 40]
+    .venv/bin/python bench/bench_ros.py [--horizon 40] [--lanes 100] [--with-block-1]
 
-Runs inside a private network namespace it creates (``unshare -n``; DDS cannot leave it). Prints
-the wall time of one DE generation's episode (20 candidates x 5 repeats = 100 lanes, P1 over the
-paper's network, T = 40 s, Ts = 0.01 s) through the DDS testbed with MCAP recording and scoring,
-with one sampling period per message and with as many as the plant's dead time allows (the
-tuner's default), the in-process engine's time on the same lanes and the ratios, and the
-real-time factor of a single-lane episode.
+Runs inside a private network namespace it creates (``unshare -n``; DDS cannot leave it). P1 over
+the paper's network, Ts = 0.01 s, recorded to MCAP and scored from it. Two cases:
+
+* the bring-your-own-node mode: one lane, one sampling period per message (the single-lane
+  protocol, ``/ncs/sensor`` ... ``/ncs/output``), T = 40 s = 4000 periods; with a breakdown of
+  where a period goes, from the nodes' callback traces (``NCS_TRACE``): the relay's two
+  callbacks, the controller's and the plant's, and the four hops between them (a publish and the
+  next node's wake-up);
+* the floor of a hop: two bare rclpy processes bouncing one message (the same DDS settings);
+* one tuning generation: ``--lanes`` lanes (20 candidates x 5 repeats) with as many periods per
+  message as the plant's dead time allows (the lanes protocol, blocks of 21 for P1); with
+  ``--with-block-1`` also with one period per message.
+
+The in-process engine runs the same lanes; J and packet counts are compared.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
+from pathlib import Path
+
+CALLBACKS = {"relay_sensor": "LoopRelayNode.on_sensor", "controller": "ControllerNode.on_measurement",
+             "relay_command": "LoopRelayNode.on_command", "plant": "PlantNode.on_actuation"}
 
 
-def inner(lanes: int, horizon: float) -> dict:
+def _traces(folder: Path) -> dict:
+    """``{qualname: [(t_in, t_out), ...]}`` from every node's trace files (CLOCK_MONOTONIC ns)."""
+    out: dict = {}
+    for f in folder.glob("*.trace"):
+        for line in f.read_text().splitlines():
+            name, a, b = line.split()
+            out.setdefault(name, []).append((int(a), int(b)))
+    for v in out.values():
+        v.sort()
+    return out
+
+
+def breakdown(folder: Path, K: int) -> dict:
+    """Mean and median milliseconds per period in each callback and each hop of the single-lane lock-step:
+    relay(sensor k) -> controller(k) -> relay(command k) -> plant(k) -> relay(sensor k+1)."""
+    import numpy as np
+    tr = _traces(folder)
+    try:
+        s = np.array(tr[CALLBACKS["relay_sensor"]][:K + 1], dtype=np.int64)
+        c = np.array(tr[CALLBACKS["controller"]][:K], dtype=np.int64)
+        r = np.array(tr[CALLBACKS["relay_command"]][:K], dtype=np.int64)
+        p = np.array(tr[CALLBACKS["plant"]][:K], dtype=np.int64)
+    except KeyError as exc:
+        return {"error": f"no trace of {exc}"}
+    if not (len(s) == K + 1 and len(c) == len(r) == len(p) == K):
+        return {"error": f"traces of {len(s)}, {len(c)}, {len(r)}, {len(p)} calls, expected {K + 1}, {K}, {K}, {K}"}
+    parts = {
+        "relay: sensor -> measurement": s[:K, 1] - s[:K, 0],
+        "hop relay -> controller": c[:, 0] - s[:K, 1],
+        "controller: measurement -> command": c[:, 1] - c[:, 0],
+        "hop controller -> relay": r[:, 0] - c[:, 1],
+        "relay: command -> actuation": r[:, 1] - r[:, 0],
+        "hop relay -> plant": p[:, 0] - r[:, 1],
+        "plant: actuation -> output, sensor": p[:, 1] - p[:, 0],
+        "hop plant -> relay": s[1:, 0] - p[:, 1],
+    }
+    ms = {k: [float(np.mean(v)) / 1e6, float(np.median(v)) / 1e6] for k, v in parts.items()}
+    per = s[1:, 0] - s[:K, 0]
+    ms["period"] = [float(np.mean(per)) / 1e6, float(np.median(per)) / 1e6]
+    return ms
+
+
+def pingpong(role: str, n: int = 2000) -> None:
+    """The floor of a hop: two bare rclpy processes (EventsExecutor, the nodes' QoS and DDS
+    settings) bouncing one ncs_interfaces/Sample ``n`` times; ``ping`` prints the mean round trip."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+
+    from ncs_interfaces.msg import Sample
+    from ncs_ros.rosnode import qos, recorded_qos
+    rclpy.init()
+    node = Node("bench_" + role)
+    pub = node.create_publisher(Sample, "/bench/" + role, recorded_qos())
+    other = "pong" if role == "ping" else "ping"
+    state = {"n": 0, "t0": 0.0, "done": False}
+
+    def on_msg(m):
+        state["n"] += 1
+        if role == "ping" and state["n"] == n:
+            print(f"PINGPONG {(time.perf_counter() - state['t0']) / n * 1e3}", flush=True)
+            state["done"] = True
+            return
+        pub.publish(m)
+    node.create_subscription(Sample, "/bench/" + other, on_msg, qos())
+    ex = EventsExecutor()
+    ex.add_node(node)
+    if role == "ping":
+        while pub.get_subscription_count() < 1 or node.count_publishers("/bench/pong") < 1:
+            ex.spin_once(timeout_sec=0.05)
+        time.sleep(1.0)
+        state["t0"] = time.perf_counter()
+        pub.publish(Sample())
+    while not state["done"]:
+        ex.spin_once(timeout_sec=0.2)
+
+
+def _pingpong_ms() -> float | None:
+    from ncs_bringup.dds import local_env
+    env = local_env(41)
+    pong = subprocess.Popen([sys.executable, __file__, "--pingpong", "pong"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run([sys.executable, __file__, "--pingpong", "ping"], env=env, capture_output=True, text=True,
+                           timeout=300)
+    finally:
+        pong.kill()
+        pong.wait()
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("PINGPONG ")]
+    return float(line[0].split()[1]) if line else None
+
+
+def inner(lanes: int, horizon: float, with_block_1: bool) -> dict:
+    import tempfile
+
     import numpy as np
 
-    from ncs_bringup.driver import episode_block
-    from ncs_bringup.launch import Session
+    from ncs_bringup.driver import EpisodeSession, episode_block
     from ncs_bringup.params import node_params, write_params
     from ncs_bringup.score import score
     from ncs_core import TimeGrid
     from ncs_engine import LoopSpec, simulate
-    import tempfile
-    from pathlib import Path
     loop = LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, horizon))
     rng = np.random.default_rng(0)
     P = np.column_stack([2.4 + 0.4 * rng.random(lanes), 1.2 + 0.3 * rng.random(lanes), 0.05 * rng.random(lanes),
                          0.9 + 0.1 * rng.random(lanes), 0.6 + 0.4 * rng.random(lanes)])
     seeds = np.arange(lanes)
     out = Path(tempfile.mkdtemp(prefix="ncs-bench-ros-"))
+    trace = out / "trace"
+    os.environ["NCS_TRACE"] = str(trace)   # the nodes log their callbacks' entry and exit
     pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
-    res = {}
-    with Session(pf, log_dir=out / "logs") as s:
-        for block in (1, "auto"):
-            for label, n in (("generation", lanes), ("single", 1)):
-                t0 = time.perf_counter()
-                s.driver.set_controller(P[:n])
-                rec = s.driver.run_episode(seeds[:n], loop.to_dict(), P[:n], name=f"{label}_b{block}", block=block)
-                sc = score(rec["path"])
-                res[f"{label}_{block}"] = {"wall_s": time.perf_counter() - t0, "episode_s": rec["wall_s"],
-                                           "J": sc["J"].tolist(), "counts": sc["counts"].tolist()}
-    res["auto_block"] = episode_block(loop.to_dict(), "auto")[0]
-    simulate(loop, P[:2], seeds[:2])
-    t0 = time.perf_counter()
-    b = simulate(loop, P, seeds)
-    res["engine_s"] = time.perf_counter() - t0
-    for block in (1, "auto"):
-        g = res[f"generation_{block}"]
-        g["max_rel_diff"] = float(np.max(np.abs(np.array(g["J"]) - b.J) / np.abs(b.J)))
-        g["counts_equal"] = bool(np.array_equal(np.array(g.pop("counts")), b.counts))
-        res[f"single_{block}"].pop("counts")
+    res: dict = {"auto_block": episode_block(loop.to_dict(), "auto")[0], "K": loop.grid.n_samples}
+    cases = [("single", 1, 1), ("generation_auto", lanes, "auto")] + ([("generation_1", lanes, 1)] if with_block_1 else [])
+    with EpisodeSession(pf, log_dir=out / "logs") as s:
+        for label, n, block in cases:
+            t0 = time.perf_counter()
+            s.driver.set_controller(P[:n])
+            rec = s.driver.run_episode(seeds[:n], loop.to_dict(), P[:n], name=label, block=block)
+            t1 = time.perf_counter()
+            sc = score(rec["path"])
+            res[label] = {"wall_s": time.perf_counter() - t0, "episode_s": rec["wall_s"], "score_s": time.perf_counter() - t1,
+                          "J": sc["J"].tolist(), "counts": sc["counts"].tolist()}
+    res["exit_codes"] = s.launcher.exit_codes
+    res["breakdown"] = breakdown(trace, loop.grid.n_samples)
+    res["pingpong_ms"] = _pingpong_ms()
+    simulate(loop, P[:2], seeds[:2])       # compile / warm up
+    for label, n in (("engine", lanes), ("engine_single", 1)):
+        t0 = time.perf_counter()
+        b = simulate(loop, P[:n], seeds[:n])
+        res[label + "_s"] = time.perf_counter() - t0
+        for case in [c for c in res if isinstance(res[c], dict) and "J" in res[c] and len(res[c]["J"]) == n]:
+            g = res[case]
+            g["max_rel_diff"] = float(np.max(np.abs(np.array(g["J"]) - b.J) / np.abs(b.J)))
+            g["counts_equal"] = bool(np.array_equal(np.array(g.pop("counts")), b.counts))
+            g.pop("J")
     return res
 
 
@@ -63,29 +173,50 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--lanes", type=int, default=100)
     ap.add_argument("--horizon", type=float, default=40.0)
+    ap.add_argument("--with-block-1", action="store_true", help="also the generation with one period per message")
     ap.add_argument("--inner", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--pingpong", choices=("ping", "pong"), help=argparse.SUPPRESS)
     a = ap.parse_args()
-    if a.inner:
-        print("BENCH " + json.dumps(inner(a.lanes, a.horizon)))
+    if a.pingpong:
+        pingpong(a.pingpong)
         return
-    cmd = f"ip link set lo up && exec {sys.executable} {__file__} --inner --lanes {a.lanes} --horizon {a.horizon}"
+    if a.inner:
+        print("BENCH " + json.dumps(inner(a.lanes, a.horizon, a.with_block_1)))
+        return
+    cmd = (f"ip link set lo up && exec {sys.executable} {__file__} --inner --lanes {a.lanes} --horizon {a.horizon}"
+           + (" --with-block-1" if a.with_block_1 else ""))
     r = subprocess.run(["unshare", "-n", "bash", "-c", cmd], capture_output=True, text=True)
     line = [ln for ln in r.stdout.splitlines() if ln.startswith("BENCH ")]
     if not line:
-        sys.exit(f"benchmark failed:\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
+        sys.exit(f"benchmark failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
     res = json.loads(line[0][6:])
-    B = res["auto_block"]
-    print(f"one generation over DDS ({a.lanes} lanes, P1 over the paper's network, T = {a.horizon:g} s, "
-          f"recorded and scored from MCAP); in-process engine on the same lanes: {res['engine_s']:.3f} s")
-    print(f"{'periods per message':20s} {'wall s':>8s} {'episode s':>10s} {'DDS/engine':>11s} "
-          f"{'max rel. J diff':>16s} {'counts':>7s} {'1-lane x real time':>19s}")
-    for block, label in ((1, "1"), ("auto", f"{B} (auto)")):
-        g, s1 = res[f"generation_{block}"], res[f"single_{block}"]
-        print(f"{label:20s} {g['wall_s']:8.2f} {g['episode_s']:10.2f} {g['wall_s'] / res['engine_s']:10.0f}x "
-              f"{g['max_rel_diff']:16.1e} {'same' if g['counts_equal'] else 'DIFFER':>7s} "
-              f"{a.horizon / s1['episode_s']:18.1f}x")
-    w1, wb = res["generation_1"]["wall_s"], res["generation_auto"]["wall_s"]
-    print(f"ratio one period per message / {B} per message: {w1 / wb:.1f}x")
+    K, B = res["K"], res["auto_block"]
+    print(f"P1 over the paper's network, T = {a.horizon:g} s ({K} periods), every episode recorded to MCAP and "
+          f"scored from it; exit codes {res['exit_codes']}")
+    print(f"{'case':44s} {'episode s':>9s} {'+score s':>8s} {'engine s':>9s} {'DDS/engine':>10s} {'x real time':>11s} "
+          f"{'max rel. J diff':>15s} {'counts':>6s}")
+    rows = [("single", "1 lane, 1 period per message (single-lane)", "engine_single_s"),
+            ("generation_auto", f"{a.lanes} lanes, {B} periods per message (lanes)", "engine_s"),
+            ("generation_1", f"{a.lanes} lanes, 1 period per message (lanes)", "engine_s")]
+    for key, label, eng in rows:
+        if key not in res:
+            continue
+        g = res[key]
+        print(f"{label:44s} {g['episode_s']:9.2f} {g['score_s']:8.2f} {res[eng]:9.4f} "
+              f"{g['episode_s'] / res[eng]:9.0f}x {a.horizon / g['episode_s']:10.1f}x {g['max_rel_diff']:15.1e} "
+              f"{'same' if g['counts_equal'] else 'DIFFER':>6s}")
+    print("goals: single-lane 4000 periods <= 4 s; 100-lane generation with blocks <= 3 s")
+    bd = res["breakdown"]
+    if "error" in bd:
+        print(f"breakdown: {bd['error']}")
+        return
+    print("where a single-lane period goes (ms, from the nodes' callback traces; the means add up to the period):")
+    print(f"  {'':40s} {'mean':>7s} {'median':>7s}")
+    for k, (mean, med) in bd.items():
+        print(f"  {k:40s} {mean:7.3f} {med:7.3f}")
+    if res.get("pingpong_ms") is not None:
+        print(f"floor, in the same run: two bare rclpy processes bounce one Sample in {res['pingpong_ms']:.3f} ms "
+              f"(two hops; a period has four)")
 
 
 if __name__ == "__main__":

@@ -1,13 +1,15 @@
 """The distributed ROS 2 testbed, end to end, in launch_testing's shape.
 
-Every scenario runs the real node processes inside a private network namespace that the test
-creates (``unshare -n``, then ``ip link set lo up``): DDS traffic cannot leave it. The scenario
-(``ncs_bringup.itest``) starts the nodes, waits until they are ready, runs its active checks,
-shuts down and reports every exit code; this file asserts on its report.
+Every scenario (tests/ros_scenarios.py) runs the real node processes inside a private network
+namespace that the test creates (``unshare -n``, then ``ip link set lo up``): DDS traffic cannot
+leave it. A scenario starts the processes, waits until they are ready, acts, shuts down and
+reports every exit code; this file asserts on its report. A scenario that does not complete fails
+its test: nothing is retried.
 """
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -19,6 +21,7 @@ import pytest
 from ncs_core.errors import NCSConfigError, NCSValueError
 
 pytestmark = pytest.mark.ros
+HERE = Path(__file__).resolve().parent
 
 
 def _netns_ok() -> bool:
@@ -32,118 +35,170 @@ NETNS = _netns_ok()
 needs_netns = pytest.mark.skipif(not NETNS, reason="needs 'unshare -n' (root) for a private network namespace")
 
 
-def run_scenario(name: str, out: Path, timeout: float = 240, attempts: int = 2) -> dict:
-    """Run a scenario in a fresh namespace; a second attempt (fresh namespace and folder) is made
-    if the first does not complete: a safety net kept from before the recorder's stall was found
-    (docs/ros2.md). Its assertions are never retried."""
-    errors = []
-    for i in range(attempts):
-        d = out / f"attempt{i}"
-        cmd = f"ip link set lo up && exec {sys.executable} -m ncs_bringup.itest {name} {d}"
-        try:
-            r = subprocess.run(["unshare", "-n", "bash", "-c", cmd], capture_output=True, text=True, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            errors.append(f"attempt {i}: timed out after {timeout:.0f} s")
-            continue
-        lines = [ln for ln in r.stdout.splitlines() if ln.startswith("ITEST ")]
-        if r.returncode == 0 and lines:
-            return json.loads(lines[-1][6:])
-        errors.append(f"attempt {i} ({r.returncode}):\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}")
-    raise AssertionError(f"scenario {name} failed:\n" + "\n".join(errors))
+def run_scenario(name: str, out: Path, timeout: float = 400) -> dict:
+    """Run a scenario of tests/ros_scenarios.py in a fresh private network namespace, once."""
+    cmd = f"ip link set lo up && exec {sys.executable} {HERE / 'ros_scenarios.py'} {name} {out}"
+    r = subprocess.run(["unshare", "-n", "bash", "-c", cmd], capture_output=True, text=True, timeout=timeout)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("SCENARIO ")]
+    assert r.returncode == 0 and lines, f"scenario {name} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    return json.loads(lines[-1][9:])
+
+
+def close(a, b, rel: float = 1e-9) -> bool:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= rel * np.abs(b)))
 
 
 @pytest.fixture(scope="module")
-def episode(tmp_path_factory):
+def proto(tmp_path_factory):
     if not NETNS:
         pytest.skip("needs a private network namespace")
-    return run_scenario("episode", tmp_path_factory.mktemp("ros_episode"))
+    return run_scenario("protocol", tmp_path_factory.mktemp("ros_protocol"))
 
+
+@pytest.fixture(scope="module")
+def examples(tmp_path_factory):
+    if not NETNS:
+        pytest.skip("needs a private network namespace")
+    return run_scenario("examples", tmp_path_factory.mktemp("ros_examples"))
+
+
+# ---- the project's nodes: J and packet counts equal to the engine ------------------------------
 
 @needs_netns
-def test_mcap_scored_J_equals_engine_and_counts_match(episode):
-    a, b = np.array(episode["J_mcap"]), np.array(episode["J_engine"])
-    assert np.all(np.abs(a - b) <= 1e-9 * np.abs(b))
-    assert episode["counts_equal"]
-    a2, b2 = np.array(episode["J2_mcap"]), np.array(episode["J2_engine"])
-    assert np.all(np.abs(a2 - b2) <= 1e-9 * np.abs(b2))
+@pytest.mark.parametrize("case, engine", [("single", "engine_single"), ("lanes", "engine")],
+                         ids=["single-lane-protocol", "lanes-protocol"])
+def test_episode_J_and_counts_equal_the_engine(proto, case, engine):
+    r, e = proto[case], proto[engine]
+    assert close(r["J"], e["J"]), (r["J"], e["J"])
+    assert r["counts"] == e["counts"] and r["result_counts"] == e["counts"]
 
 
 @needs_netns
 @pytest.mark.parametrize("block, n_blocks", [("7", 43), ("auto", 15)], ids=["block7-last-short", "block-auto-21"])
-def test_blocks_of_periods_give_the_same_J_counts_and_fewer_messages(episode, block, n_blocks):
-    """Several sampling periods per message (P1: dead time 200 ticks, so up to 21 periods of 10
-    ticks): the same J as the engine (relative 1e-9) and the same packet counts; each data topic
-    holds one message per block (300 samples: 43 blocks of 7, the last of 6; 15 of 21)."""
-    r = episode["blocks"][block]
-    a, b = np.array(r["J"]), np.array(episode["J_engine"])
-    assert np.all(np.abs(a - b) <= 1e-9 * np.abs(b))
-    assert r["counts_equal"]
+def test_blocks_of_periods_give_the_same_J_counts_and_fewer_messages(proto, block, n_blocks):
+    """300 samples of P1 in blocks of 7 (43 blocks, the last of 6) or 21 (15): the same J and
+    packet counts as the engine; one message per block on each data topic (+ the final sample)."""
+    r = proto["blocks"][block]
+    assert close(r["J"], proto["engine"]["J"]) and r["counts"] == proto["engine"]["counts"]
     t = r["topics"]
-    assert [t["sensor"], t["command"], t["sc_delivered"], t["ca_delivered"]] == [n_blocks] * 4
-    assert t["clock"] == n_blocks + 1
-    assert t["plant_ticks"] == n_blocks + 2  # + the periods before the first commands landed, + the final sample
-    assert "block" in episode["block_refused"] and "[1, 21]" in episode["block_refused"]
+    assert [t["/ncs/lanes/measurement"], t["/ncs/lanes/command"], t["/ncs/lanes/actuation"],
+            t["/ncs/lanes/output"]] == [n_blocks] * 4
+    assert t["/ncs/lanes/sensor"] == t["/clock"] == n_blocks + 1
+    assert "block" in proto["block_refused"] and "[1, 21]" in proto["block_refused"]
 
 
 @needs_netns
-def test_parameter_service_changes_output_and_refuses_out_of_range(episode):
-    assert not np.allclose(episode["J_mcap"], episode["J2_mcap"])  # Kp x 1.5 changed every lane
-    assert "lambda" in episode["refused"] and "expected values in [0, 2]" in episode["refused"]
-    assert episode["lambda_after_refusal"] == [1.0, 0.989966] * 3  # running value unchanged
+def test_single_lane_recording_holds_one_message_per_instant(proto):
+    t = proto["single"]["topics"]
+    assert t["/ncs/sensor"] == t["/clock"] == 301
+    assert t["/ncs/measurement"] == t["/ncs/command"] == t["/ncs/actuation"] == t["/ncs/output"] == 300
+    assert t["/diagnostics"] == 1
 
 
 @needs_netns
-def test_recording_opens_with_both_readers_and_holds_every_topic(episode):
-    want = {"/clock": 301, "/ncs/sensor": 300, "/ncs/sc_delivered": 300, "/ncs/command": 300,
-            "/ncs/ca_delivered": 300, "/ncs/plant_ticks": 301, "/ncs/done": 2, "/ncs/episode": 1}
-    assert episode["mcap_counts"] == want
-    assert {k: v for k, v in episode["rosbags_counts"].items()} == want
-    assert episode["rosbags_first_command_len"] == 2 + 6  # header + one value per lane
+def test_action_feedback_and_result(proto):
+    r = proto["single"]
+    assert r["instants"] == 300 and r["overruns"] == 0
+    fb = r["feedback"]
+    assert fb and all(n == 300 for _k, n in fb) and [k for k, _n in fb] == sorted(k for k, _n in fb)
+    assert fb[0][0] >= 100 and fb[-1][0] <= 300
 
 
 @needs_netns
-def test_replay_republishes_the_recording(episode):
-    r = episode["replayed"]
-    assert r["published"] == 301 + 300 * 4 + 301 + 2 + 1  # clock, 4 topics, plant_ticks, done, episode
-    assert r["commands_heard"] == 300
+@pytest.mark.parametrize("key, match", [
+    ("plant.Ts=-0.01", r"Ts"), ("plant.plant='P9'", r"plant: expected one of P1"), ("plant.h=0.003", r"h|Ts"),
+    ("controller.oustaloup_N=-3", r"oustaloup_N"), ("controller.band=[100.0, 0.01]", r"w|band"),
+    ("controller.kp=-1.0", r"kp"), ("controller.lambda=[1.0, 2.5]", r"lambda: expected values in \[0, 2\]"),
+    ("controller.kp='three'", r"kp: expected a number"), ("netem.drop_sc=1.5", r"drop_sc"),
+    ("netem.delay_ca='uniform:0.2:0.1'", r"delay|lo|hi"), ("netem.arrival='sometimes'", r"arrival: expected one of"),
+], ids=lambda x: x if isinstance(x, str) and "=" in x else "")
+def test_bad_parameter_is_refused_with_the_reason_and_the_node_keeps_running(proto, key, match):
+    r = proto["refused"][key]
+    assert r["reason"] and re.search(match, r["reason"]), r
+    assert r["kept"]
+    assert all(proto["refused"]["alive"].values()), proto["refused"]["alive"]
 
 
 @needs_netns
-def test_every_node_exits_cleanly(episode):
-    assert episode["exit_codes"] == {"plant": 0, "controller": 0, "netem": 0, "recorder": 0}, episode["logs"]
+def test_scalar_gains_apply_to_every_lane(proto):
+    assert close(proto["scalar"]["J"], proto["engine_single"]["J"])
+    assert close(proto["scalar_lanes"]["J"], proto["engine_scalar_lanes"]["J"])
 
 
 @needs_netns
-def test_killed_controller_is_reported_rest_stopped_recording_recovered(tmp_path):
+def test_a_change_during_an_episode_is_refused_with_the_reason_or_live(proto):
+    m = proto["mid_episode"]
+    assert m["during"] and m["result"]["success"] and m["result"]["instants"] == 2000
+    for k in ("kp", "Ts", "drop"):
+        assert m[k] and "refused while episode" in m[k] and "next episode" in m[k], m
+    assert m["setpoint"] is None  # live: applied at the next sampling instant
+
+
+@needs_netns
+def test_every_node_exits_cleanly(proto):
+    assert proto["exit_codes"] == {"plant": 0, "controller": 0, "netem": 0, "recorder": 0}, proto["logs"]
+
+
+# ---- your own node: the examples ---------------------------------------------------------------
+
+@needs_netns
+@pytest.mark.parametrize("role", ["controller", "plant"], ids=["example-controller", "example-plant"])
+def test_example_node_runs_an_episode_with_the_engines_J(examples, role):
+    r = examples[role]
+    assert close(r["J"], examples["engine"]["J"]), (r["J"], examples["engine"]["J"], r["example_log"])
+    assert r["counts"] == examples["engine"]["counts"]
+    assert r["example_exit"] in (0, -2), r["example_log"]
+    assert all(c == 0 for c in r["exit_codes"].values()), r["logs"]
+
+
+@needs_netns
+@pytest.mark.parametrize("role, topic", [("controller", "a subscriber of /ncs/measurement"),
+                                         ("plant", "a subscriber of /ncs/actuation")],
+                         ids=["controller", "plant"])
+def test_session_names_the_outside_node_it_waits_for(examples, role, topic):
+    r = examples[role]
+    assert r["said"][0].startswith(f"waiting for your {role}: {topic}"), r["said"]
+    assert "timed out" in r["first_wait"] and f"found your {role}" in r["said"]
+
+
+@needs_netns
+def test_cli_external_prints_the_domain_and_waits_for_the_users_node(tmp_path):
+    r = run_scenario("cli_external", tmp_path)
+    text = "\n".join(r["lines"])
+    assert r["lines"][0].startswith("ROS_DOMAIN_ID=42 "), text
+    assert "waiting for your controller: a subscriber of /ncs/measurement (ncs_interfaces/msg/Sample)" in text
+    assert "found your controller" in text
+    m = re.search(r"max relative difference in J ([0-9.e+-]+); packet counts identical", text)
+    assert m and float(m.group(1)) <= 1e-9, text
+    assert r["exit"] == 0, text
+
+
+@needs_netns
+def test_real_time_mode_paces_and_prints_overruns_per_node(tmp_path):
+    r = run_scenario("realtime", tmp_path)
+    text = "\n".join(r["lines"])
+    assert r["exit"] == 0, text
+    assert r["lines"][0].startswith("ROS_DOMAIN_ID=14 ")
+    m = re.search(r"overruns: (\d+) of 100 instants \(per node: (.*)\)", text)
+    assert m, text
+    wall = float(re.search(r"simulated in ([0-9.]+) s wall", text).group(1))
+    assert wall >= 0.95, text  # paced: a 1 s episode unpaced takes a fraction of a second
+
+
+@needs_netns
+def test_launch_tune_runs(tmp_path):
+    r = run_scenario("tune", tmp_path, timeout=600)
+    assert r["exit"] == 0, r["lines"]
+    assert r["result"] and r["result"]["runtime"] == "ros2" and len(r["result"]["history"]) == 3
+
+
+@needs_netns
+def test_killed_controller_is_reported_and_the_rest_stopped(tmp_path):
     r = run_scenario("fault", tmp_path)
     assert r["error"] == {"node": "controller", "code": -9}
     assert r["alive_after"] == []
     assert all(r["exit_codes"][n] == 0 for n in ("plant", "netem", "recorder")), (r["exit_codes"], r["logs"])
-    assert r["part_exists"] and r["recovered_messages"] > 100
-    assert r["recovered_summary_messages"] == r["recovered_messages"]
-
-
-@needs_netns
-def test_tuning_over_dds_killed_and_restarted_resumes_identically(tmp_path):
-    r = run_scenario("tune", tmp_path)
-    report = json.dumps(r, indent=1, default=str)  # shown with any failure below
-    assert r["killed_at_generation"] is not None and r["killed_at_generation"] >= 2, report
-    assert r["first_exit_codes"]["tuner"] == -9, report
-    assert all(c == 0 for c in r["second_exit_codes"].values()), report
-    assert r["history_gens"] == [0, 1, 2, 3, 4], report
-    assert r["x_ros"] == r["x_ref"] and r["nfev_ros"] == r["nfev_ref"], report
-    assert r["fun_ros"] == pytest.approx(r["fun_ref"], rel=1e-9), report
-
-
-@needs_netns
-def test_wall_clock_mode_paces_real_time_and_scores_the_same(tmp_path):
-    r = run_scenario("wallclock", tmp_path)
-    # paced: never faster than real time (unpaced, this episode takes well under 1 s); the upper
-    # bound only catches a pacing that runs away, and is generous for a loaded machine
-    assert 1.9 <= r["wall_s"] <= 20.0
-    a, b = np.array(r["J_mcap"]), np.array(r["J_engine"])
-    assert np.all(np.abs(a - b) <= 1e-9 * np.abs(b))
-    assert all(c == 0 for c in r["exit_codes"].values())
 
 
 @needs_netns
@@ -152,36 +207,21 @@ def test_multi_host_opt_in_between_two_namespaces_the_test_creates(tmp_path):
     test's private namespace), the rest on host A; DDS on the pair only (UDP, no shared memory).
     The episode scores as the engine does, and the controller really ran on the other side."""
     r = run_scenario("multihost", tmp_path)
-    a, b = np.array(r["J_mcap"]), np.array(r["J_engine"])
-    assert np.all(np.abs(a - b) <= 1e-9 * np.abs(b)) and r["counts_equal"]
+    assert close(r["J"], r["engine"]["J"]) and r["counts"] == r["engine"]["counts"]
     nets = r["netns"]
     assert nets["controller"] != nets["plant"]
     assert nets["plant"] == nets["netem"] == nets["recorder"] == nets["driver"]
     assert all(c == 0 for c in r["exit_codes"].values()), r["exit_codes"]
 
 
-@needs_netns
-def test_recorded_topics_keep_every_sample_for_a_lagging_recorder(tmp_path):
-    """The fix of the intermittent stall (docs/ros2.md): every publisher of a recorded topic and
-    the recorder's subscriptions are keep-all; a subscriber that takes nothing while 300 samples
-    are published then gets all 300 (the lock-step keep-last QoS would keep the newest 64)."""
-    r = run_scenario("qos", tmp_path, timeout=120)
-    pubs = r["publishers"]
-    assert {"plant:/clock", "plant:/sensor", "plant:/plant_ticks", "netem:/sc_delivered", "netem:/ca_delivered",
-            "controller:/command"} <= set(pubs)
-    assert set(pubs.values()) == {"KEEP_ALL"}, pubs
-    subs = {t: h for t, h in r["recorder_subscriptions"].items() if t != "/episode"}  # + its control sub
-    assert len(subs) >= 6 and set(subs.values()) == {"KEEP_ALL"}, subs
-    assert r["recorded_qos"]["received"] == 300
-    assert r["lock_step_qos"]["received"] < 300  # what the recorder used to lose
-
+# ---- no DDS needed ---------------------------------------------------------------------------
 
 def test_default_dds_scope_is_this_machine_and_subnet_is_explicit(tmp_path, monkeypatch):
     from ncs_bringup.dds import DdsScope, local_env
     monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
     env = local_env(7, base={})
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("ros2_ws/dds/fastdds_localhost.xml")
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("dds/fastdds_localhost.xml")
     assert "ROS_STATIC_PEERS" not in env
     monkeypatch.setenv("TMPDIR", str(tmp_path))
     sub = DdsScope("subnet", "10.1.2.3", ("10.1.2.4",))
@@ -277,52 +317,6 @@ def test_score_refuses_non_mcap_and_truncated(tmp_path):
         score(tmp_path / "missing.mcap")
 
 
-@needs_netns
-def test_truncated_recording_is_refused_then_recovered(episode, tmp_path):
-    from ncs_bringup.replay import recover
-    from ncs_bringup.score import score
-    data = Path(episode["path"]).read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) // 2])
-    with pytest.raises(NCSValueError):
-        score(cut)
-    rec, n = recover(cut)
-    assert 0 < n < 2000 and rec.exists()
-
-
-@pytest.mark.parametrize("shape,labels", [((5,), ("lanes",)), ((3, 10), ("lanes", "ticks")),
-                                          ((4, 0), ("field", "n")), ((1,), ("abc",))],
-                         ids=["sensor", "plant_ticks", "empty", "odd-label"])
-def test_cdr_decoder_reads_what_rclpy_serializes(shape, labels):
-    """``wire.decode_cdr`` (what scoring reads recordings with) gives the index, time and payload
-    that rclpy's own deserialization gives, bit for bit; a big-endian copy built by hand too."""
-    import struct
-    from rclpy.serialization import serialize_message
-    from ncs_core import wire
-    p = np.random.default_rng(0).normal(size=shape)
-    msg = wire.encode(7, 0.07, p, labels)
-    k, t, q = wire.decode_cdr(serialize_message(msg))
-    assert (k, t) == (7, 0.07) and q.shape == shape and np.array_equal(q, p)
-    # big-endian CDR of the same message, written field by field from the CDR rules
-    out = bytearray(b"\x00\x00\x00\x00")
-    def align(n):
-        out.extend(b"\x00" * (-(len(out) - 4) % n))
-    out += struct.pack(">I", len(msg.layout.dim))
-    for d in msg.layout.dim:
-        align(4)
-        out += struct.pack(">I", len(d.label) + 1) + d.label.encode() + b"\x00"
-        align(4)
-        out += struct.pack(">II", d.size, d.stride)
-    align(4)
-    out += struct.pack(">II", 0, len(msg.data))
-    align(8)
-    out += struct.pack(f">{len(msg.data)}d", *msg.data)
-    k2, t2, q2 = wire.decode_cdr(bytes(out))
-    assert (k2, t2) == (7, 0.07) and np.array_equal(q2, p)
-    with pytest.raises(ValueError, match="expected a CDR encapsulation header"):
-        wire.decode_cdr(b"\x01\x00" + bytes(out[2:]))
-
-
 class _FakeExecutor:
     """Enough of an rclpy executor for the spin loop: counts wake-ups, never shuts down."""
 
@@ -349,7 +343,7 @@ class _FakeExecutor:
 def test_spin_loop_ends_on_sigterm_flag_even_if_its_exception_was_swallowed():
     """A KeyboardInterrupt raised in a signal handler while a __del__ runs is dropped by Python (a
     recorder once spun on until SIGKILL that way); the loop also watches the flag the handler sets."""
-    from ncs_core import rosnode
+    from ncs_ros import rosnode
     rosnode._STOP.clear()
     ex = _FakeExecutor(3, rosnode._STOP)
     try:

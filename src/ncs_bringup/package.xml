@@ -13,11 +13,15 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>ncs_engine</exec_depend>
-  <exec_depend>ncs_tuner</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-mcap</exec_depend>
+  <exec_depend>ncs_interfaces</exec_depend>
+  <exec_depend>ncs_ros</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-mcap-ros2-support</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>iproute2</test_depend>
   <export>

@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = "ncs_bringup"
@@ -9,6 +11,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        # the workspace's DDS profile and parameter files (ros2_ws/, relative to this package's
+        # folder: setup.py runs in it), found at run time through the ament index (ncs_core.share)
+        ("share/" + package_name + "/dds", sorted(glob("../../ros2_ws/dds/*.xml"))),
+        ("share/" + package_name + "/config", sorted(glob("../../ros2_ws/config/*.yaml"))),
     ],
     install_requires=['ncs-core', 'ncs-plant', 'ncs-controller', 'ncs-netem', 'ncs-engine', 'ncs-tuner', 'numpy', 'mcap', 'mcap-ros2-support'],
     zip_safe=True,

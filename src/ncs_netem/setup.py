@@ -18,7 +18,8 @@ setup(
     python_requires=">=3.10",
     entry_points={
         "console_scripts": [
-            "netem_node = ncs_netem.node:main"
+            "netem_node = ncs_netem.node:main",
+            "topic_relay = ncs_netem.topic_relay:main",
         ],
     },
 )

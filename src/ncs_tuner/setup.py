@@ -9,6 +9,9 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        # the paper's transcribed tables (docs/, relative to this package's folder), found at run
+        # time through the ament index (ncs_tuner.study.load_tables)
+        ("share/" + package_name, ["../../docs/paper_tables.yaml"]),
     ],
     install_requires=['ncs-core', 'ncs-engine', 'numpy', 'scipy'],
     zip_safe=True,

@@ -33,14 +33,15 @@ def _scope(a: argparse.Namespace):
     return DdsScope("subnet", a.dds_interface, tuple(a.dds_peer))
 
 
-def cmd_nodes(a: argparse.Namespace, scope) -> int:
+def cmd_nodes(a: argparse.Namespace, scope, domain: int) -> int:
     """Start ``--nodes`` here and keep them running (the far side of a multi-host run)."""
     from .launch import Launcher, NodeFailed
     if not a.nodes or not a.params_file:
         print("ncs launch nodes: needs --nodes and --params-file (the file the episode host wrote)", file=sys.stderr)
         return 2
     try:
-        with Launcher(Path(a.params_file), nodes=tuple(a.nodes), log_dir=Path(a.out) / "logs", scope=scope) as L:
+        with Launcher(Path(a.params_file), nodes=tuple(a.nodes), log_dir=Path(a.out) / "logs", scope=scope,
+                      domain_id=domain) as L:
             print(f"started {', '.join(a.nodes)} (logs in {L.log_dir}); Ctrl-C stops them", flush=True)
             try:
                 while True:
@@ -74,21 +75,46 @@ def tuner_params(a: argparse.Namespace, pf, out) -> dict:
             "reeval_seeds": a.reeval_seeds, "out_dir": str(out), "block": 0 if block == "auto" else block}
 
 
+#: Most lanes one testbed episode carries: a lane block of the actuation topic holds lanes x
+#: block x ticks-per-period doubles (10,000 lanes, blocks of 21, 10 ticks: 17 MB a message).
+MAX_LANES = 10_000
+
+
 def cmd_launch(a: argparse.Namespace) -> int:
+    """``ncs launch``: checked inputs, then the run with ``--out`` locked for it (one writer per
+    folder: a second launch on the same folder is refused, naming the first)."""
+    from ncs_core.errors import NCSValueError
+    from ncs_core.fileio import OutputLock
+    if a.lanes is not None and not 1 <= a.lanes <= MAX_LANES:
+        raise NCSValueError("--lanes", f"a whole number of lanes in [1, {MAX_LANES}] (one testbed episode's "
+                                       "messages carry every lane)", a.lanes)
+    with OutputLock(a.out, f"ncs launch {a.mode}"):
+        return _cmd_launch(a)
+
+
+def _cmd_launch(a: argparse.Namespace) -> int:
     from ncs_engine import mean_ci, simulate
-    from .launch import TESTBED, NodeFailed, Launcher, Session
+    from .driver import EpisodeError, EpisodeSession, domain_id
+    from .launch import TESTBED, NodeFailed, Launcher
     from .params import node_params, write_params
     from .score import score
     scope = _scope(a)
+    domain = domain_id(a.domain_id)
+    print(f"ROS_DOMAIN_ID={domain} (ros2 topic list, ros2 param and your own nodes need the same)", flush=True)
     if a.mode == "nodes":
-        return cmd_nodes(a, scope)
+        return cmd_nodes(a, scope, domain)
     loop, P = _loop_and_params(a)
     if a.real_time_factor > 0 and (a.block or "1") != "1":
         raise SystemExit(f"ncs launch: --real-time-factor {a.real_time_factor:g} paces every sample: it needs "
                          f"--block 1, got --block {a.block}")
+    external = tuple(a.external or ())
+    lanes = a.lanes if a.lanes is not None else (1 if external else 20)
+    if external and (lanes != 1 or (a.block or "1") != "1"):
+        raise SystemExit(f"ncs launch: --external {' '.join(external)} runs the single-lane protocol: it needs "
+                         f"--lanes 1 and --block 1, got --lanes {lanes} --block {a.block or 1}")
     out = Path(a.out)
-    seeds = np.arange(a.seed0, a.seed0 + a.lanes)
-    P = np.repeat(P, a.lanes, axis=0) if P.shape[0] == 1 else P
+    seeds = np.arange(a.seed0, a.seed0 + lanes)
+    P = np.repeat(P, lanes, axis=0) if P.shape[0] == 1 else P
     pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "recordings"),
                                                         real_time_factor=a.real_time_factor))
     if a.mode == "tune":
@@ -98,7 +124,7 @@ def cmd_launch(a: argparse.Namespace) -> int:
         write_params(pf, d)
         try:
             with Launcher(pf, nodes=tuple(n for n in TESTBED if n not in a.remote) + ("tuner",),
-                          log_dir=out / "logs", scope=scope) as L:
+                          log_dir=out / "logs", scope=scope, domain_id=domain) as L:
                 tuner = L.proc("tuner")
                 while tuner.popen.poll() is None:
                     L.check(allow_exit=("tuner",))
@@ -113,24 +139,35 @@ def cmd_launch(a: argparse.Namespace) -> int:
         print(f"exit codes: {L.exit_codes}; result: {out / 'result.json'}")
         return 0 if all(c == 0 for c in L.exit_codes.values()) else 1
     try:
-        with Session(pf, log_dir=out / "logs", nodes=tuple(n for n in TESTBED if n not in a.remote),
-                     scope=scope) as s:
-            s.driver.set_controller(P)
-            rec = s.driver.run_episode(seeds, loop.to_dict(), P, name="episode", block=_block(a.block or "1"))
-    except NodeFailed as exc:
+        with EpisodeSession(pf, log_dir=out / "logs", nodes=tuple(n for n in TESTBED if n not in a.remote),
+                            domain=domain, external=external, scope=scope) as s:
+            started = ", ".join(p.name for p in s.launcher.procs)
+            print(f"started {started} (logs in {s.launcher.log_dir})", flush=True)
+            if external:
+                s.wait_external(timeout=a.wait, say=lambda t: print(t, flush=True))
+            else:
+                s.driver.set_controller(P)
+            rec = s.driver.run_episode(seeds, loop.to_dict(), P, name="episode", block=_block(a.block or "1"),
+                                       timeout=max(600.0, 4 * loop.grid.T / max(a.real_time_factor, 1e-9))
+                                       if a.real_time_factor > 0 else 600.0)
+    except (NodeFailed, EpisodeError) as exc:
         print(f"ncs launch episode: {exc}", file=sys.stderr)
         return 1
     codes = s.launcher.exit_codes
     sc = score(rec["path"])
     mu, lo, hi = mean_ci(sc["J"])
-    print(f"episode over DDS: {a.lanes} lanes, {loop.grid.T:g} s simulated in {rec['wall_s']:.1f} s wall "
+    print(f"episode over DDS: {lanes} lanes, {loop.grid.T:g} s simulated in {rec['wall_s']:.2f} s wall "
           f"({loop.grid.T / rec['wall_s']:.1f}x real time)")
-    print(f"J from the MCAP recording: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}]   ({rec['path']})")
+    if a.real_time_factor > 0 or rec["overruns"]:
+        per = ", ".join(f"{n} {c}" for n, c in rec["overrun_nodes"].items()) or "none"
+        print(f"overruns: {rec['overruns']} of {rec['instants']} instants (per node: {per})")
+    ci = f"  95% CI [{lo:.6f}, {hi:.6f}]" if lanes > 1 else ""
+    print(f"J from the MCAP recording: {mu:.6f}{ci}   ({rec['path']})")
     b = simulate(loop, P, seeds)
     rel = float(np.max(np.abs(sc["J"] - b.J) / np.abs(b.J)))
     same = bool(np.array_equal(sc["counts"], b.counts))
-    print(f"in-process engine, same seeds: max relative difference in J {rel:.2e}; packet counts "
-          f"{'identical' if same else 'DIFFER'}")
+    print(f"in-process engine, same seeds and gains {P[0].tolist()}: max relative difference in J {rel:.2e}; "
+          f"packet counts {'identical' if same else 'DIFFER'}")
     print(f"exit codes: {codes}")
     return 0 if all(c == 0 for c in codes.values()) and rel <= 1e-9 and same else 1
 
@@ -149,6 +186,9 @@ def cmd_replay(a: argparse.Namespace) -> int:
         print(f"re-published {n} messages from {path}")
     sc = score(path)
     from ncs_engine import mean_ci
+    if len(sc["J"]) == 1:
+        print(f"J re-scored from {path}: {sc['J'][0]:.4f} (1 lane)")
+        return 0
     mu, lo, hi = mean_ci(sc["J"])
     print(f"J re-scored from {path}: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}] over {len(sc['J'])} lanes")
     return 0
@@ -163,7 +203,7 @@ def register(sub) -> None:
     add_loop_args(p)
     p.add_argument("--params-file", help="ROS 2 parameter file (e.g. ros2_ws/config/paper.yaml)")
     p.add_argument("--params", type=float, nargs="+", help="Kp Ki Kd [lambda mu] for every lane")
-    p.add_argument("--lanes", type=int, default=20)
+    p.add_argument("--lanes", type=int, default=None, help="lanes (episodes at once; default 20, 1 with --external)")
     p.add_argument("--seed0", type=int, default=0)
     p.add_argument("--controller", choices=("pid", "fopid"), default="fopid")
     p.add_argument("--algorithm", default="DE/rand/1")
@@ -175,7 +215,14 @@ def register(sub) -> None:
                                    "plant's dead time allows (default: 1 for an episode, auto for tune)")
     p.add_argument("--out", default="out/launch")
     p.add_argument("--real-time-factor", type=float, default=0.0,
-                   help="0: as fast as the lock-step allows (default); 1: wall-clock pacing for hardware in the loop")
+                   help="0: as fast as the lock-step allows (default); 1: wall-clock pacing (overruns are "
+                        "counted and printed per node)")
+    p.add_argument("--external", nargs="+", choices=("controller", "plant"), default=[],
+                   help="episode: your own node takes this role (single-lane protocol, docs/ros2.md); everything "
+                        "else is started here and the episode runs when your node appears")
+    p.add_argument("--wait", type=float, default=600.0, help="--external: seconds to wait for your node")
+    p.add_argument("--domain-id", type=int, default=None,
+                   help="ROS_DOMAIN_ID of the graph (default: $ROS_DOMAIN_ID, else 42)")
     g = p.add_argument_group("multi-host (explicit opt-in; the default keeps DDS on this machine)")
     g.add_argument("--dds-scope", choices=("localhost", "subnet"), default="localhost")
     g.add_argument("--dds-interface", help="subnet: this host's IPv4 address to use, and no other interface")

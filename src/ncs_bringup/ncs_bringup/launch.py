@@ -18,6 +18,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ncs_core.errors import NCSRuntimeError
+from ncs_core.process import clean_shm, loopback_ok, private_dir, shm_snapshot
+
 from .dds import DdsScope, apply_local_env, local_env
 
 import itertools
@@ -93,18 +96,41 @@ class Launcher:
             from ncs_core.errors import NCSValueError
             raise NCSValueError("node_scopes/prefix", "names of launched nodes " + ", ".join(self.nodes),
                                 sorted(unknown))
+        self._check_network()
         apply_local_env(self.domain_id, scope=self.scope)
         atexit.register(self.kill_all)
-        for name in self.nodes:
-            env = local_env(self.domain_id, scope=self.node_scopes.get(name, self.scope))
-            log = self.log_dir / f"{name}.log"
-            cmd = [*self.prefix.get(name, ()), sys.executable, "-m", NODE_MODULES[name], "--ros-args",
-                   "--params-file", str(self.params), "-r", f"__ns:={self.ns}", "-r", f"__node:={name}"]
-            fh = open(log, "wb")
-            p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-            fh.close()
-            self.procs.append(Proc(name, p, log))
+        self._shm_before = shm_snapshot()
+        private_dir(self.log_dir / "ros")
+        try:
+            for name in self.nodes:
+                self._start(name)
+        except BaseException:
+            self.kill_all()
+            raise
         return self
+
+    def _check_network(self) -> None:
+        """Refuse at once when DDS could not send anywhere: the scope's interface must be up
+        (a participant whose interfaces are all down waits and only logs why)."""
+        scopes = [self.scope or DdsScope()] + [self.node_scopes[n] for n in self.nodes if n in self.node_scopes
+                                               and n not in self.prefix]
+        for sc in scopes:
+            addr = "127.0.0.1" if sc.local else sc.interface
+            why = loopback_ok(addr)
+            if why:
+                raise NCSRuntimeError(f"DDS scope {sc.kind}: expected an interface that is up on {addr}, got "
+                                      f"'{why}' (in a new network namespace run 'ip link set lo up' first)")
+
+    def _start(self, name: str) -> None:
+        env = local_env(self.domain_id, scope=self.node_scopes.get(name, self.scope))
+        env["ROS_LOG_DIR"] = str(self.log_dir / "ros")      # rcl's log files beside the node's own
+        env["NCS_PARENT_PID"] = str(os.getpid())             # the node dies with this process
+        log = self.log_dir / f"{name}.log"
+        cmd = [*self.prefix.get(name, ()), sys.executable, "-m", NODE_MODULES[name], "--ros-args",
+               "--params-file", str(self.params), "-r", f"__ns:={self.ns}", "-r", f"__node:={name}"]
+        with open(log, "wb") as fh:
+            p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        self.procs.append(Proc(name, p, log))
 
     def proc(self, name: str) -> Proc:
         return next(p for p in self.procs if p.name == name)
@@ -119,7 +145,7 @@ class Launcher:
     def shutdown(self, timeout: float = 20.0) -> dict:
         """SIGTERM every node, give each ``timeout`` seconds, SIGKILL stragglers; returns
         ``{name: exit code}``. A straggler is first asked for its Python stack (SIGUSR1, see
-        :func:`ncs_core.rosnode.spin_main`), which lands in its log before it is killed."""
+        :func:`ncs_ros.rosnode.spin_main`), which lands in its log before it is killed."""
         for p in self.procs:
             if p.popen.poll() is None:
                 try:
@@ -154,34 +180,9 @@ class Launcher:
                 p.popen.wait()
 
     def __exit__(self, *exc) -> None:
-        self.shutdown()
-        self.kill_all()
-
-
-class Session:
-    """Launcher + an in-process driver node: ``with Session(params) as s: s.episode(seeds)``."""
-
-    def __init__(self, params: Path, ns: str = "/ncs", log_dir: Path | None = None, nodes=TESTBED,
-                 scope: DdsScope | None = None, node_scopes: dict | None = None, prefix: dict | None = None):
-        self.launcher = Launcher(Path(params), nodes, ns, log_dir, scope=scope, node_scopes=dict(node_scopes or {}),
-                                 prefix=dict(prefix or {}))
-        self.ns = ns
-
-    def __enter__(self) -> "Session":
-        import rclpy
-        from rclpy.node import Node
-        self.launcher.__enter__()
-        rclpy.init()
-        self.node = Node("ncs_driver")
-        from .driver import Driver
-        self.driver = Driver(self.node, self.ns, watchdog=self.launcher.check)
-        self.driver.wait_ready()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        import rclpy
         try:
-            self.node.destroy_node()
-            rclpy.try_shutdown()
+            self.shutdown()
         finally:
-            self.launcher.__exit__(*exc)
+            self.kill_all()
+            # what killed nodes left in /dev/shm (a node stopped cleanly removes its own)
+            clean_shm(getattr(self, "_shm_before", set()))

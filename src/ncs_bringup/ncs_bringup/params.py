@@ -22,11 +22,11 @@ from ncs_plant import PRESETS, TransferFunction, preset
 
 KEYS = {
     "plant": {"plant", "num", "den", "delay", "Ts", "h", "horizon", "disturbance_size", "disturbance_start",
-              "divergence_bound", "real_time_factor", "use_sim_time"},
+              "divergence_bound", "use_sim_time"},
     "controller": {"kp", "ki", "kd", "lambda", "mu", "oustaloup_N", "band", "fractional", "derivative_filter",
                    "method", "Ts", "setpoint", "use_sim_time"},
     "netem": {"delay_sc", "delay_ca", "drop_sc", "drop_ca", "tso_sc", "tso_ca", "arrival", "Ts", "h", "horizon",
-              "use_sim_time"},
+              "real_time_factor", "wait_timeout", "feedback_every", "use_sim_time"},
     "recorder": {"out_dir", "use_sim_time"},
     "tuner": {"params_file", "controller", "algorithm", "generations", "population", "repeats", "seed",
               "reeval_seeds", "out_dir", "bounds", "block", "use_sim_time"},
@@ -41,17 +41,17 @@ def node_params(loop: LoopSpec, params: np.ndarray, out_dir: str, ns: str = "/nc
     plant = {"plant": tf.name if is_preset else "custom", "num": tf.num.tolist(), "den": tf.den.tolist(),
              "delay": tf.delay, "Ts": g.Ts, "h": g.h, "horizon": g.T,
              "disturbance_size": float(loop.disturbance.size), "disturbance_start": float(loop.disturbance.start),
-             "divergence_bound": float(loop.cost.divergence_bound), "real_time_factor": float(real_time_factor),
-             "use_sim_time": True}
+             "divergence_bound": float(loop.cost.divergence_bound)}
     P = np.atleast_2d(params)
     ctrl = {"kp": P[:, 0].tolist(), "ki": P[:, 1].tolist(), "kd": P[:, 2].tolist(), "lambda": P[:, 3].tolist(),
             "mu": P[:, 4].tolist(), "oustaloup_N": c.oustaloup.N, "band": [c.oustaloup.wb, c.oustaloup.wh],
             "fractional": c.fractional, "derivative_filter": float(c.derivative_filter or 0.0), "method": c.method,
-            "Ts": g.Ts, "setpoint": float(loop.setpoint), "use_sim_time": True}
+            "Ts": g.Ts, "setpoint": float(loop.setpoint)}
     net = {"delay_sc": n.sc.delay.spec(), "delay_ca": n.ca.delay.spec(), "drop_sc": n.sc.drop_probability,
            "drop_ca": n.ca.drop_probability, "tso_sc": bool(n.sc.tso_buffer), "tso_ca": bool(n.ca.tso_buffer),
-           "arrival": n.sc.arrival, "Ts": g.Ts, "h": g.h, "horizon": g.T, "use_sim_time": True}
-    rec = {"out_dir": str(out_dir), "use_sim_time": True}
+           "arrival": n.sc.arrival, "Ts": g.Ts, "h": g.h, "horizon": g.T,
+           "real_time_factor": float(real_time_factor)}
+    rec = {"out_dir": str(out_dir)}
     return {f"{ns}/{k}": {"ros__parameters": v} for k, v in
             (("plant", plant), ("controller", ctrl), ("netem", net), ("recorder", rec))}
 
@@ -91,29 +91,10 @@ def read_params(path: str | Path) -> dict[str, dict]:
 
 
 def loop_from_params(path: str | Path) -> tuple[LoopSpec, np.ndarray | None]:
-    """The LoopSpec a parameter file describes, and its controller parameters (L, 5) if given."""
-    d = read_params(path)
-    pl, ct, nt = d.get("plant", {}), d.get("controller", {}), d.get("netem", {})
-    name = pl.get("plant", "P1")
-    tf = preset(name) if name != "custom" else TransferFunction(pl["num"], pl["den"], pl.get("delay", 0.0), "custom")
-    g = TimeGrid(pl.get("Ts", 0.01), pl.get("h", 0.001), pl.get("horizon", 40.0))
-    arrival = nt.get("arrival", "exclusive")
-    net = NetworkSpec(ChannelSpec(dl.parse(str(nt.get("delay_sc", "uniform:0:0.1"))), nt.get("drop_sc", 0.1),
-                                  bool(nt.get("tso_sc", True)), arrival),
-                      ChannelSpec(dl.parse(str(nt.get("delay_ca", "uniform:0:0.1"))), nt.get("drop_ca", 0.1),
-                                  bool(nt.get("tso_ca", True)), arrival))
-    band = ct.get("band", [1e-2, 1e2])
-    opts = ControllerOptions(OustaloupOptions(int(ct.get("oustaloup_N", 2)), band[0], band[1]),
-                             ct.get("fractional", "split"), ct.get("derivative_filter") or None, ct.get("method", "zoh"))
-    loop = LoopSpec(tf, net, g, ct.get("setpoint", 1.0),
-                    Disturbance(pl.get("disturbance_size", 0.0), pl.get("disturbance_start", 0.0)),
-                    CostSpec(divergence_bound=pl.get("divergence_bound", 1e3)), opts)
-    params = None
-    if "kp" in ct:
-        cols = [np.atleast_1d(np.asarray(ct.get(k, [1.0 if k in ("lambda", "mu") else 0.0]), float))
-                for k in ("kp", "ki", "kd", "lambda", "mu")]
-        L = max(c.size for c in cols)
-        params = np.stack([np.broadcast_to(c, (L,)) for c in cols], axis=1)
-    return loop, params
+    """The LoopSpec a parameter file describes, and its controller parameters (L, 5) if given.
 
-
+    Every value is checked against the loop's typed table (:mod:`ncs_engine.schema`): a wrong
+    type or range names the file, the node, the key, what was expected and what came.
+    """
+    from ncs_engine.schema import loop_from_nodes
+    return loop_from_nodes(read_params(path), source=str(path))

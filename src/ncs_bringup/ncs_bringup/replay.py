@@ -1,100 +1,149 @@
 """Replay and recovery of testbed recordings.
 
-:func:`recover` rebuilds a complete MCAP (with summary) from one cut short (a ``.part`` left by a
-killed recorder, or any truncated file): every record up to the first damaged one is kept.
-:func:`replay` re-publishes a recording on its own clock (``/clock`` from the recording, at
-``rate`` times real time, or as fast as possible) to whoever listens.
+:func:`recover` rebuilds a complete MCAP (with summary and CRCs) from one cut short (a ``.part``
+left by a killed recorder, or any truncated file): every record up to the first damaged or
+missing one is kept, chunk CRCs checked on the way; what it cannot rebuild (not an MCAP file, no
+episode description, no message) is refused with one line. The result is written atomically
+(a temporary file, fsync'd, renamed, the folder fsync'd). :func:`replay` re-publishes a validated
+recording on its own clock (``/clock`` from the recording, at ``rate`` times real time, or as fast
+as possible) to whoever listens; only the testbed's own topic types are published.
 """
 from __future__ import annotations
 
+import io
 import os
 import time
 from pathlib import Path
 
-from ncs_core.errors import NCSValueError
+from .recording import META_EPISODE, RECORDED, RecordingError, _damage_types, _fsync_dir, read_recording
+
+
+def atomic_write(out: Path, fill) -> None:
+    """Call ``fill(file)`` on ``<out>.tmp``, fsync, rename to ``out``, fsync the folder; on any
+    failure the temporary file is removed and ``out`` is untouched."""
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp")
+    try:
+        with open(tmp, "wb") as g:
+            fill(g)
+            g.flush()
+            os.fsync(g.fileno())
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(out.parent)
 
 
 def recover(path: str | Path, out: str | Path | None = None) -> tuple[Path, int]:
-    """Write ``out`` (default ``<path without .part>.recovered.mcap``); returns (path, messages kept)."""
-    from mcap.exceptions import McapError
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    """Write ``out`` (default ``<path without .part/.mcap>.recovered.mcap``) from what ``path``
+    holds; returns ``(out, messages kept)``.
+
+    Raises
+    ------
+    RecordingError
+        Not an MCAP file, or nothing usable in it (no episode description, no message).
+    """
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.writer import Writer
     path = Path(path)
-    with open(path, "rb") as f:
-        if f.read(5) != b"\x89MCAP":
-            raise NCSValueError("recording", "an MCAP file", str(path))
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise RecordingError(path, "an existing, readable MCAP file", exc.strerror or type(exc).__name__) from None
+    kept: list = []
+    stop = "the end of the file"
+    with f:
+        size = f.seek(0, 2)
+        f.seek(0)
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise RecordingError(path, "an MCAP file to recover", "no MCAP magic at its start")
+        f.seek(0)
+        f = io.BytesIO(f.read())          # a damaged inner length reads at most the rest (recording.py)
+        try:
+            for rec in StreamReader(f, emit_chunks=True, record_size_limit=size).records:
+                if isinstance(rec, Chunk):
+                    kept += breakup_chunk(rec, validate_crc=True)
+                elif isinstance(rec, (Schema, Channel, Message, Metadata)):
+                    kept.append(rec)
+                elif isinstance(rec, (DataEnd, Footer)):
+                    break
+        except _damage_types() as exc:
+            stop = f"{type(exc).__name__} {exc}".strip()
+    schemas = {r.id: r for r in kept if isinstance(r, Schema)}
+    channels = {r.id: r for r in kept if isinstance(r, Channel)}
+    if not any(isinstance(r, Metadata) and r.name == META_EPISODE for r in kept):
+        raise RecordingError(path, "a recording to recover (its episode description)",
+                             f"no '{META_EPISODE}' metadata before {stop}")
+    n_msgs = sum(isinstance(r, Message) and r.channel_id in channels for r in kept)
+    if n_msgs == 0:
+        raise RecordingError(path, "a recording to recover (at least one message)", f"none before {stop}")
     name = path.name.removesuffix(".part").removesuffix(".mcap")
     out = Path(out) if out else path.with_name(name + ".recovered.mcap")
-    tmp = out.with_name(out.name + ".tmp")
-    n = 0
-    with open(path, "rb") as f, open(tmp, "wb") as g:
-        w = Writer(g)
+
+    def fill(g) -> None:
+        w = Writer(g, chunk_size=128 * 1024, enable_crcs=True, enable_data_crcs=True)
         w.start(profile="ros2", library="ncs-testbed recover")
         sid, cid = {}, {}
-        try:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Schema):
-                    sid[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-                elif isinstance(rec, Channel):
-                    cid[rec.id] = w.register_channel(rec.topic, rec.message_encoding, sid.get(rec.schema_id, 0),
-                                                     dict(rec.metadata))
-                elif isinstance(rec, Message) and rec.channel_id in cid:
-                    w.add_message(cid[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                    n += 1
-                elif isinstance(rec, Metadata):
-                    w.add_metadata(rec.name, dict(rec.metadata))
-        except (McapError, EOFError, ValueError, Exception):  # the damaged tail ends the copy
-            pass
+        for r in kept:
+            if isinstance(r, Schema) and r.id not in sid:
+                sid[r.id] = w.register_schema(r.name, r.encoding, r.data)
+            elif isinstance(r, Channel) and r.id not in cid and r.schema_id in schemas:
+                if r.schema_id not in sid:
+                    s = schemas[r.schema_id]
+                    sid[r.schema_id] = w.register_schema(s.name, s.encoding, s.data)
+                cid[r.id] = w.register_channel(r.topic, r.message_encoding, sid[r.schema_id], dict(r.metadata))
+            elif isinstance(r, Message) and r.channel_id in cid:
+                w.add_message(cid[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
+            elif isinstance(r, Metadata):
+                w.add_metadata(r.name, dict(r.metadata))
         w.finish()
-        g.flush()
-        os.fsync(g.fileno())
-    os.replace(tmp, out)
-    return out, n
+
+    atomic_write(out, fill)
+    return out, n_msgs
 
 
 def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "", wait_subscribers: float = 3.0) -> int:
-    """Re-publish every message of a recording in log-time order; returns the count published.
+    """Re-publish every message of a validated recording in log-time order; returns the count.
 
     Publishers are created first; publishing starts once each has a subscriber or after
     ``wait_subscribers`` seconds (DDS discovery), and the node stays until its subscribers have
     acknowledged every message (or a few seconds pass), so a listener started beforehand hears
-    everything.
+    everything. Only the recorded topics of the testbed (:data:`ncs_bringup.recording.RECORDED`)
+    with their own types are published: a recording never chooses what is imported.
     """
+    import importlib
+
     import rclpy
-    from mcap.reader import make_reader
     from rclpy.node import Node
 
-    from ncs_core.rosnode import qos
-
-    from .recorder import _type
+    from ncs_ros.rosnode import qos
+    rec = read_recording(path)
+    for cid, (t, typ) in rec.channels.items():
+        if RECORDED.get(t) != typ:
+            raise RecordingError(rec.path, "only the testbed's topics and types",
+                                 f"channel {t!r} of type {typ!r}")
+    order = sorted((lt, n, t, data) for t, msgs in rec.messages.items() for lt, n, data in msgs)
     rclpy.init()
     node = Node("ncs_replay")
     pubs = {}
-    n = 0
     try:
-        with open(path, "rb") as f:
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            if summary is None:
-                raise NCSValueError("recording", "an MCAP file with a summary (use --recover first)", str(path))
-            types = {c.id: (c.topic, summary.schemas[c.schema_id].name) for c in summary.channels.values()}
-            for cid, (topic, typ) in types.items():
-                pubs[cid] = node.create_publisher(_type(typ), ns_prefix + topic, qos(keep_all=True))
-            t_end = time.monotonic() + wait_subscribers
-            while time.monotonic() < t_end and not all(p.get_subscription_count() for p in pubs.values()):
-                time.sleep(0.05)
-            t_first = None
-            t_wall = time.monotonic()
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                topic, typ = types[channel.id]
-                if rate > 0:
-                    t_first = message.log_time if t_first is None else t_first
-                    due = t_wall + (message.log_time - t_first) / 1e9 / rate
-                    while time.monotonic() < due:
-                        time.sleep(min(0.01, due - time.monotonic()))
-                pubs[channel.id].publish(message.data)
-                n += 1
+        for t in rec.messages:
+            pkg, _, name = RECORDED[t].split("/")
+            cls = getattr(importlib.import_module(f"{pkg}.msg"), name)
+            pubs[t] = node.create_publisher(cls, ns_prefix + t, qos(keep_all=True))
+        t_end = time.monotonic() + wait_subscribers
+        while time.monotonic() < t_end and not all(p.get_subscription_count() for p in pubs.values()):
+            time.sleep(0.05)
+        t_wall = time.monotonic()
+        t_first = order[0][0] if order else 0
+        for lt, _n, t, data in order:
+            if rate > 0:
+                due = t_wall + (lt - t_first) / 1e9 / rate
+                while time.monotonic() < due:
+                    time.sleep(min(0.01, max(0.0, due - time.monotonic())))
+            pubs[t].publish(bytes(data))
         # a reliable writer drops what is still in its history when it is destroyed: at full
         # speed the last samples may not have reached a listener yet (seen: 292 of 300 heard)
         from rclpy.duration import Duration
@@ -103,4 +152,4 @@ def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "", wait_subscr
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return n
+    return len(order)

@@ -1,131 +1,159 @@
-"""The controller node: a time-driven PI^lambda D^mu (or PID) for every lane.
+"""The controller node: a time-driven PI^lambda D^mu (or PID) for one lane or many.
 
-Gains and orders are ROS parameters (``kp``, ``ki``, ``kd``, ``lambda``, ``mu``): arrays with one
-value per lane, or a single value for every lane; declared with their ranges and descriptions and
-validated on every set (a value out of range is refused with the reason, the running value
-unchanged). New values take effect at the next episode. Per block of instants k .. k + B - 1 (the episode's
-``block``, default 1) it takes the relay's ``sc_delivered`` (the measurements accepted by the TSO
-buffer, each with its arrival tick), and at each instant j of the block computes u[j] from the
-newest measurement held at tick j m (0 before the first); the block's u go out as one ``command``.
+Single-lane protocol: on every ``/ncs/measurement`` (ncs_interfaces/Sample, the measurement the
+controller holds at instant k, as the loop relay delivers it) it publishes exactly one
+``/ncs/command`` stamped with that instant. Lanes protocol: on every ``/ncs/lanes/measurement``
+block (rows: instants, columns: lanes) it steps instant by instant and publishes the block's
+commands as one ``/ncs/lanes/command``. The hold of the measurement (TSO buffer, no packet yet:
+0) is the relay's (:class:`ncs_netem.loop.LoopNetwork`); this node only steps
+:class:`~ncs_controller.fopid.ControllerBank`.
+
+Parameters (declared with ranges, validated on set by the model objects): ``kp``, ``ki``, ``kd``,
+``lambda``, ``mu`` (a number for every lane or one per lane), ``oustaloup_N``, ``band``,
+``fractional``, ``derivative_filter``, ``method``, ``Ts``: refused during an episode, used from the
+next; ``setpoint``: live (applied at the next sampling instant).
 """
 from __future__ import annotations
 
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
-from ncs_core import wire
-from ncs_core.rosnode import Handshake, episode_of, lean_events, qos, recorded_qos, spin_main, traced
+from ncs_ros import blocks, topics
+from ncs_ros.params import Param, Parameters, per_lane
+from ncs_ros.rosnode import lean_events, qos, recorded_qos, spin_main, traced
+from ncs_ros.stamps import period_ns
 
-from .fopid import ControllerBank, FOPID, OustaloupOptions
+from .fopid import FOPID, GAIN_BOUNDS, ORDER_BOUNDS, ControllerBank, OustaloupOptions
 
-RANGES = {"kp": (0.0, 1e6), "ki": (0.0, 1e6), "kd": (0.0, 1e6), "lambda": (0.0, 2.0), "mu": (0.0, 2.0)}
-DESCR = {"kp": "proportional gain Kp", "ki": "integral gain Ki (of 1/s^lambda)", "kd": "derivative gain Kd (of s^mu)",
-         "lambda": "integral order", "mu": "derivative order"}
+GAINS = ("kp", "ki", "kd", "lambda", "mu")
+SPECS = (
+    Param("kp", [0.0], "proportional gain Kp: one value for every lane, or one per lane", *GAIN_BOUNDS,
+          scalar_or_array=True),
+    Param("ki", [0.0], "integral gain Ki (of 1/s^lambda): one value for every lane, or one per lane", *GAIN_BOUNDS,
+          scalar_or_array=True),
+    Param("kd", [0.0], "derivative gain Kd (of s^mu): one value for every lane, or one per lane", *GAIN_BOUNDS,
+          scalar_or_array=True),
+    Param("lambda", [1.0], "integral order: one value for every lane, or one per lane", *ORDER_BOUNDS,
+          scalar_or_array=True),
+    Param("mu", [1.0], "derivative order: one value for every lane, or one per lane", *ORDER_BOUNDS,
+          scalar_or_array=True),
+    Param("oustaloup_N", 2, "Oustaloup filters of order 2N+1", 1, 10, integer=True),
+    Param("band", [1e-2, 1e2], "Oustaloup band [wb, wh] rad/s, 0 < wb < wh", 1e-12, 1e12),
+    Param("fractional", "split", "how fractional orders are realised (docs/modelling.md)",
+          choices=("split", "direct")),
+    Param("derivative_filter", 0.0, "pole of an integer derivative [rad/s]; 0 = the band's top wh", 0.0, 1e12),
+    Param("method", "zoh", "discretisation of the controller", choices=("zoh", "tustin")),
+    Param("Ts", 0.01, "sampling period [s]", 1e-6, 3600.0),
+    Param("setpoint", 1.0, "set-point step size", -1e6, 1e6, live=True),
+)
+
+
+def build_bank(v: dict, lanes: int) -> ControllerBank:
+    """The discretised controllers of ``lanes`` lanes from the node's parameter values."""
+    P = np.stack([per_lane(n, v[n], lanes) for n in GAINS], axis=1) + 0.0  # -0.0 as 0.0 (ncs_engine.as_params)
+    wb, wh = v["band"]
+    opts = OustaloupOptions(int(v["oustaloup_N"]), wb, wh)
+    wf = v["derivative_filter"] or None
+    return ControllerBank([FOPID.from_vector(row, oustaloup=opts, fractional=v["fractional"], derivative_filter=wf)
+                           .discretise(v["Ts"], v["method"]) for row in P])
+
+
+def check_values(v: dict) -> None:
+    """What the model objects refuse, before any episode: filter band and order, every lane's
+    gains and orders (the discretisation itself is built at the next episode)."""
+    if len(v["band"]) != 2:
+        from ncs_core.errors import NCSValueError
+        raise NCSValueError("band", "two numbers [wb, wh]", v["band"])
+    opts = OustaloupOptions(int(v["oustaloup_N"]), *v["band"])
+    n = max(np.atleast_1d(v[g]).size for g in GAINS)
+    for row in np.stack([per_lane(g, v[g], n) for g in GAINS], axis=1):
+        FOPID.from_vector(row, oustaloup=opts, fractional=v["fractional"],
+                          derivative_filter=v["derivative_filter"] or None)
+    period_ns(v["Ts"])
 
 
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("controller")
-        for name, (lo, hi) in RANGES.items():
-            self.declare_parameter(name, [1.0] if name in ("lambda", "mu") else [0.0], ParameterDescriptor(
-                description=f"{DESCR[name]}: one value per lane, or one for all lanes; each in [{lo:g}, {hi:g}]",
-                floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]))
-        d = self.declare_parameter
-        d("oustaloup_N", 2, ParameterDescriptor(description="Oustaloup filters of order 2N+1"))
-        d("band", [1e-2, 1e2], ParameterDescriptor(description="Oustaloup band [wb, wh] rad/s"))
-        d("fractional", "split", ParameterDescriptor(description="split | direct (docs/modelling.md)"))
-        d("derivative_filter", 0.0, ParameterDescriptor(description="pole of an integer derivative; 0 = wh"))
-        d("method", "zoh", ParameterDescriptor(description="zoh | tustin"))
-        d("Ts", 0.01, ParameterDescriptor(description="sampling period [s]"))
-        d("setpoint", 1.0, ParameterDescriptor(description="set-point step size"))
-        self.add_on_set_parameters_callback(self._check)
-        from std_msgs.msg import Float64MultiArray, String
-        q = qos()
-        rq = recorded_qos()  # topics the recorder must get in full
-        self.cmd_pub = self.create_publisher(Float64MultiArray, "command", rq, event_callbacks=lean_events("pub"))
-        ack = self.create_publisher(String, "ack", q, event_callbacks=lean_events("pub"))
-        self.create_subscription(String, "episode", self.on_episode, q, event_callbacks=lean_events("sub"))
-        self.create_subscription(Float64MultiArray, "sc_delivered", self.on_measurements, q, event_callbacks=lean_events("sub"))
-        self.hs = Handshake(self, {self.cmd_pub: 2}, ack)
         self.bank = None
+        self.episode = None
+        self.prm = Parameters(self, SPECS, busy=self._busy, model_check=check_values, on_live=self._live)
+        from ncs_interfaces.msg import LaneBlock, Sample
+        from ncs_interfaces.srv import PrepareEpisode
+        rq = recorded_qos()
+        self.cmd = self.create_publisher(Sample, topics.SINGLE["command"], rq, event_callbacks=lean_events("pub"))
+        self.cmd_lanes = self.create_publisher(LaneBlock, topics.LANES["command"], rq,
+                                               event_callbacks=lean_events("pub"))
+        self.create_subscription(Sample, topics.SINGLE["measurement"], self.on_measurement, qos(),
+                                 event_callbacks=lean_events("sub"))
+        self.create_subscription(LaneBlock, topics.LANES["measurement"], self.on_block, qos(),
+                                 event_callbacks=lean_events("sub"))
+        self.create_service(PrepareEpisode, "~/prepare", self.on_prepare)
+        self._out = Sample()
+        self.L, self.k, self.K = 0, 0, 0
 
-    def _check(self, params: list[Parameter]) -> SetParametersResult:
-        for prm in params:
-            if prm.name in RANGES:
-                vals = np.atleast_1d(np.asarray(prm.value, dtype=float))
-                lo, hi = RANGES[prm.name]
-                if vals.size == 0 or not np.all(np.isfinite(vals)) or np.any(vals < lo) or np.any(vals > hi):
-                    return SetParametersResult(successful=False,
-                                               reason=f"{prm.name}: expected values in [{lo:g}, {hi:g}], got "
-                                                      f"{vals.tolist()}")
-            if prm.name == "fractional" and prm.value not in ("split", "direct"):
-                return SetParametersResult(successful=False, reason=f"fractional: expected split or direct, got {prm.value!r}")
-            if prm.name == "method" and prm.value not in ("zoh", "tustin"):
-                return SetParametersResult(successful=False, reason=f"method: expected zoh or tustin, got {prm.value!r}")
-        return SetParametersResult(successful=True)
+    def _busy(self) -> str | None:
+        if self.bank is not None and self.episode is not None and 0 < self.k < self.K:
+            return f"episode {self.episode} is at instant {self.k} of {self.K}"
+        return None
 
-    def params(self, L: int) -> np.ndarray:
-        cols = []
-        for name in RANGES:
-            v = np.atleast_1d(np.asarray(self.get_parameter(name).value, dtype=float))
-            if v.size not in (1, L):
-                raise ValueError(f"{name}: expected 1 or {L} values (one per lane), got {v.size}")
-            cols.append(np.broadcast_to(v, (L,)))
-        return np.stack(cols, axis=1) + 0.0  # -0.0 as 0.0, as the engine takes it (ncs_engine.as_params)
+    def _live(self, name: str, value) -> None:
+        if name == "setpoint":
+            self.r = float(value)
 
-    def on_episode(self, msg) -> None:
-        ep = episode_of(msg)
-        if self.hs.repeated(ep):
-            return
-        L = len(ep["seeds"])
-        p = self.get_parameter
-        wb, wh = p("band").value
-        opts = OustaloupOptions(int(p("oustaloup_N").value), wb, wh)
-        wf = p("derivative_filter").value or None
-        Ts = p("Ts").value
-        ctrls = [FOPID.from_vector(row, oustaloup=opts, fractional=p("fractional").value, derivative_filter=wf)
-                 .discretise(Ts, p("method").value) for row in self.params(L)]
-        self.bank = ControllerBank(ctrls)
-        self.held = np.zeros(L)
-        self.stamp = np.full(L, -1)
-        self.r = p("setpoint").value
-        self.Ts = Ts
-        self.B = int(ep.get("block", 1))
-        self.K = int(ep.get("n_samples", 0))
-        self.m = int(ep.get("ticks_per_period", 0))
-        if self.B > 1 and not (self.K and self.m):
-            raise ValueError("episode: a block of more than one period needs n_samples and ticks_per_period, "
-                             f"got {ep.get('n_samples')!r} and {ep.get('ticks_per_period')!r}")
-        self.hs.request(ep)
+    def _make(self, lanes: int, v: dict) -> None:
+        self.bank = build_bank(v, lanes)
+        self.r = float(v["setpoint"])
+        self.ts_ns = period_ns(v["Ts"])
+        self.L, self.k, self.K = lanes, 0, 0
+
+    def on_prepare(self, req, resp):
+        """Build the episode's controllers (lanes = seeds) at rest; refused with the reason."""
+        try:
+            lanes = max(len(req.seeds), 1)
+            self._make(lanes, self.prm.values())
+            self.episode = int(req.episode)
+            import json
+            loop = json.loads(req.loop_json) if req.loop_json else {}
+            grid = loop.get("grid", {})   # the episode's length, for the busy check
+            if grid:
+                self.K = int(round(grid["T"] / grid["Ts"]))
+            resp.success, resp.message = True, f"controller: {lanes} lanes"
+        except (ValueError, TypeError, KeyError) as exc:
+            self.bank = None
+            resp.success, resp.message = False, f"controller: {exc}"
+        return resp
 
     @traced
-    def on_measurements(self, msg) -> None:
+    def on_measurement(self, msg) -> None:
+        if self.bank is None or self.L != 1:     # a single-lane episode nobody prepared: at rest
+            try:
+                self._make(1, self.prm.values())
+            except (ValueError, TypeError) as exc:
+                self.get_logger().error(f"measurement at {msg.header.stamp.sec} s: no command: {exc}")
+                return
+        u = self.bank.step(np.array([self.r - msg.value]))
+        out = self._out
+        out.header.stamp = msg.header.stamp
+        out.origin = msg.header.stamp
+        out.value = float(u[0])
+        self.cmd.publish(out)
+        self.k += 1
+
+    @traced
+    def on_block(self, msg) -> None:
         if self.bank is None:
             return
-        k0, t, rows = wire.decode(msg)
-        n = 1 if self.B == 1 else min(self.B, self.K - k0)
-        lane, tick, value = rows[0].astype(int), rows[2], rows[3]
-        # rows are in arrival order, already TSO-filtered: at instant j the last of those arrived
-        # by tick j m is held, per lane (one period per message: the relay released just those)
-        ends = [lane.size] if n == 1 else np.searchsorted(tick, (k0 + np.arange(n)) * self.m, side="right")
-        u = np.empty((n, self.held.size))
-        i0 = 0
-        for j in range(n):
-            i1 = int(ends[j])
-            if i1 > i0:
-                ln = lane[i0:i1]
-                _, first_rev = np.unique(ln[::-1], return_index=True)
-                last = ln.size - 1 - first_rev
-                self.held[ln[last]] = value[i0:i1][last]
-                i0 = i1
-            u[j] = self.bank.step(self.r - self.held)
-        self.cmd_pub.publish(wire.encode(k0, k0 * self.Ts, u, ("instants", "lanes")))
+        first, e, _origin = blocks.decode(msg, self.L)
+        u = np.empty_like(e)
+        for i in range(e.shape[0]):
+            u[i] = self.bank.step(self.r - e[i])
+        self.cmd_lanes.publish(blocks.encode(first, self.ts_ns, u))
+        self.k = first + e.shape[0]
 
 
 def main(args=None) -> int:
-    return spin_main(ControllerNode, args)
+    return spin_main(ControllerNode, args, events=True)  # rclpy's EventsExecutor (ncs_ros.rosnode.make_executor)
 
 
 if __name__ == "__main__":

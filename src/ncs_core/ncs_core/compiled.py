@@ -52,7 +52,6 @@ def restamp(module: str) -> bool:
     new = STAMP_LINE.sub(f'CALLEES_SHA256 = "{callee_digest(module)}"', text, count=1)
     if new == text:
         return False
-    tmp = path.with_suffix(".py.tmp")
-    tmp.write_text(new)
-    tmp.replace(path)
+    from .fileio import atomic_write
+    atomic_write(path, new)
     return True

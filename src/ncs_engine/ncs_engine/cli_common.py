@@ -1,10 +1,17 @@
-"""Command-line vocabulary shared by every ``ncs`` subcommand: plant, controller, network, timing."""
+"""Command-line vocabulary shared by every ``ncs`` subcommand: plant, controller, network, timing.
+
+Every option added here records, when it is given on the command line, its name in the parsed
+namespace (:func:`given`), so that an option that would be ignored in a combination (``--plant-delay``
+with a preset plant, ``--drop`` with ``--no-network``) or that conflicts with another (a loop option
+beside ``--params-file``) is refused rather than silently dropped.
+"""
 from __future__ import annotations
 
 import argparse
 
 from ncs_controller import OustaloupOptions
 from ncs_core import TimeGrid
+from ncs_core.errors import NCSUsageError, NCSValueError
 from ncs_netem import ChannelSpec, NetworkSpec
 from ncs_netem import delay as dl
 from ncs_plant import PRESETS, TransferFunction, preset
@@ -12,8 +19,51 @@ from ncs_plant import PRESETS, TransferFunction, preset
 from .cost import CostSpec
 from .loop import ControllerOptions, Disturbance, LoopSpec
 
+GIVEN = "_ncs_given"
+#: The loop's options (argparse dests), set by :func:`add_loop_args`.
+LOOP_DESTS: tuple[str, ...] = ()
+_tracked_classes: dict[type, type] = {}
+
+
+def _tracked(cls: type) -> type:
+    """A subclass of the argparse action ``cls`` that notes its dest in the namespace when called
+    (argparse calls an action only for an option given on the command line)."""
+    if cls not in _tracked_classes:
+        def __call__(self, parser, namespace, values, option_string=None):
+            if GIVEN not in vars(namespace):
+                setattr(namespace, GIVEN, {})
+            getattr(namespace, GIVEN)[self.dest] = option_string or self.dest
+            return cls.__call__(self, parser, namespace, values, option_string)
+        _tracked_classes[cls] = type("Tracked" + cls.__name__, (cls,), {"__call__": __call__})
+    return _tracked_classes[cls]
+
+
+def track(parser: argparse.ArgumentParser, actions=None) -> None:
+    """Make ``actions`` (default: every optional action of ``parser``) record when they are given."""
+    for act in (parser._actions if actions is None else actions):
+        if type(act) in _tracked_classes.values():
+            continue
+        if act.option_strings and not isinstance(act, argparse._HelpAction):
+            act.__class__ = _tracked(type(act))
+
+
+def given(a: argparse.Namespace, *dests: str) -> list[str]:
+    """The options among ``dests`` (argparse dests) given on the command line, as spelled there
+    (``--plant-delay``); every tracked one if ``dests`` is empty."""
+    got = vars(a).get(GIVEN, {})
+    return [got[d] for d in (dests or tuple(got)) if d in got]
+
 
 def add_loop_args(p: argparse.ArgumentParser) -> None:
+    global LOOP_DESTS
+    before = len(p._actions)
+    _add_loop_args(p)
+    new = p._actions[before:]
+    track(p, new)
+    LOOP_DESTS = tuple(dict.fromkeys(LOOP_DESTS + tuple(act.dest for act in new)))
+
+
+def _add_loop_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("plant")
     g.add_argument("--plant", default="P1", choices=PRESETS, help="paper plant preset (default P1)")
     g.add_argument("--num", type=float, nargs="+", help="numerator coefficients, highest power first")
@@ -51,27 +101,84 @@ def add_loop_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--isco-signal", choices=("commanded", "applied"), default="commanded")
 
 
+_NETWORK_DESTS = ("delay", "delay_sc", "delay_ca", "drop", "drop_sc", "drop_ca", "no_tso")
+
+
+def check_loop_args(a: argparse.Namespace) -> None:
+    """Refuse loop options that conflict or would be ignored (before anything is computed)."""
+    custom = a.num is not None or a.den is not None
+    if custom and (a.num is None or a.den is None):
+        raise NCSUsageError("--num/--den", "both (a custom plant) or neither (a preset plant)",
+                            "only --num" if a.den is None else "only --den")
+    if custom and given(a, "plant"):
+        raise NCSUsageError("--plant", "either a preset (--plant) or a custom plant (--num/--den), not both",
+                            f"--plant {a.plant} with --num/--den")
+    if not custom and given(a, "plant_delay"):
+        raise NCSUsageError("--plant-delay", "--num/--den with it (a preset plant has its own delay)",
+                            f"--plant {a.plant}")
+    if a.no_network:
+        extra = given(a, *_NETWORK_DESTS)
+        if extra:
+            raise NCSUsageError(extra[0], "no delay, loss or TSO option with --no-network (ideal paths)",
+                                " ".join(extra) + " with --no-network")
+    for law, per in (("delay", ("delay_sc", "delay_ca")), ("drop", ("drop_sc", "drop_ca"))):
+        if given(a, law) and len(given(a, *per)) == 2:
+            raise NCSUsageError(given(a, law)[0], f"it or both of --{law}-sc/--{law}-ca, not all three "
+                                                 "(it would be ignored)", " ".join(given(a, law, *per)))
+
+
+def parse_disturbance(text: str | None) -> Disturbance:
+    """``--disturbance SIZE@TIME``."""
+    if not text:
+        return Disturbance()
+    try:
+        size, at = text.split("@")
+        return Disturbance(float(size), float(at))
+    except ValueError as exc:
+        if isinstance(exc, NCSValueError):
+            raise
+        raise NCSValueError("--disturbance", "SIZE@TIME (e.g. 1@20)", text) from None
+
+
+class _option:
+    """Re-raise a model's error under the command-line option that gave the value."""
+
+    def __init__(self, opt: str):
+        self.opt = opt
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, typ, exc, tb):
+        if isinstance(exc, NCSValueError) and not str(exc.name).startswith("--"):
+            try:
+                new = type(exc)(f"{self.opt} ({exc.name})", exc.expected, exc.got)
+            except TypeError:  # an error type with its own signature: leave it as it is
+                return False
+            raise new from None
+        return False
+
+
 def loop_from_args(a: argparse.Namespace) -> LoopSpec:
-    if a.num is not None or a.den is not None:
-        if a.num is None or a.den is None:
-            raise SystemExit("ncs: --num and --den go together")
+    check_loop_args(a)
+    if a.num is not None:
         plant = TransferFunction(a.num, a.den, a.plant_delay or 0.0, name="custom")
     else:
         plant = preset(a.plant)
     if a.no_network:
         net = NetworkSpec(ChannelSpec(arrival=a.arrival), ChannelSpec(arrival=a.arrival))
     else:
-        def ch(d, p):
-            return ChannelSpec(dl.parse(d), p, not a.no_tso, a.arrival)
-        net = NetworkSpec(ch(a.delay_sc or a.delay, a.drop if a.drop_sc is None else a.drop_sc),
-                          ch(a.delay_ca or a.delay, a.drop if a.drop_ca is None else a.drop_ca))
-    dist = Disturbance()
-    if a.disturbance:
-        try:
-            size, at = a.disturbance.split("@")
-            dist = Disturbance(float(size), float(at))
-        except ValueError:
-            raise SystemExit(f"ncs: --disturbance expects SIZE@TIME (e.g. 1@20), got {a.disturbance!r}") from None
+        def ch(path):
+            d_opt = f"--delay-{path}" if getattr(a, f"delay_{path}") else "--delay"
+            p_opt = f"--drop-{path}" if getattr(a, f"drop_{path}") is not None else "--drop"
+            d = getattr(a, d_opt[2:].replace("-", "_"))
+            p = getattr(a, p_opt[2:].replace("-", "_"))
+            with _option(d_opt):
+                law = dl.parse(d)
+            with _option(p_opt):
+                return ChannelSpec(law, p, not a.no_tso, a.arrival)
+        net = NetworkSpec(ch("sc"), ch("ca"))
+    dist = parse_disturbance(a.disturbance)
     return LoopSpec(plant, net, TimeGrid(a.Ts, a.h, a.horizon), a.setpoint, dist,
                     CostSpec(a.w1, a.w2, a.isco_signal),
                     ControllerOptions(OustaloupOptions(a.oustaloup_N, a.band[0], a.band[1]), a.fractional,

@@ -16,8 +16,9 @@ import numba
 import numpy as np
 
 from ncs_controller import DiscreteController
+from ncs_core import limits
 from ncs_core import validate as v
-from ncs_core.errors import NCSValueError
+from ncs_core.errors import NCSTypeError, NCSValueError
 from ncs_netem import path_arrays
 from ncs_plant import DiscretePlant, PeriodResponse
 
@@ -60,21 +61,107 @@ def unique_rows(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return sp[new], inverse
 
 
+SEED_LIMIT = 2**63
+_SEEDS = "integers in [0, 2**63)"
+
+
 def as_seeds(seeds: int | Iterable[int] | np.ndarray) -> np.ndarray:
-    s = np.atleast_1d(np.asarray(list(seeds) if not isinstance(seeds, (int, np.integer, np.ndarray)) else seeds))
-    if s.size == 0 or s.dtype.kind not in "iu" or np.any(s < 0):
-        raise NCSValueError("seeds", "one or more non-negative integers", seeds)
+    """One or more episode seeds as int64, each in [0, 2**63) (a larger one would wrap negative)."""
+    if isinstance(seeds, range):
+        if len(seeds) == 0:
+            raise NCSValueError("seeds", "one or more " + _SEEDS, seeds)
+        lo, hi = min(seeds[0], seeds[-1]), max(seeds[0], seeds[-1])
+        if lo < 0 or hi >= SEED_LIMIT:
+            raise NCSValueError("seeds", _SEEDS, lo if lo < 0 else hi)
+        return np.arange(seeds.start, seeds.stop, seeds.step, dtype=np.int64)
+    if isinstance(seeds, (bool, np.bool_)):
+        raise NCSTypeError("seeds", _SEEDS, seeds)
+    try:
+        raw = seeds if isinstance(seeds, (int, np.integer, np.ndarray)) else list(seeds)
+        s = np.atleast_1d(np.asarray(raw))
+    except (TypeError, ValueError, OverflowError):
+        raise NCSTypeError("seeds", _SEEDS, seeds) from None
+    if s.size == 0:
+        raise NCSValueError("seeds", "one or more " + _SEEDS, seeds)
+    if s.dtype.kind == "O":  # Python ints beyond 64 bits, or a mixture
+        for x in s.ravel():
+            if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+                raise NCSTypeError("seeds", _SEEDS, x)
+            if not 0 <= int(x) < SEED_LIMIT:
+                raise NCSValueError("seeds", _SEEDS, int(x))
+        return s.astype(np.int64)
+    if s.dtype.kind not in "iu":
+        raise NCSTypeError("seeds", _SEEDS, s.ravel()[0].item() if s.dtype.kind in "fcb" else seeds)
+    if s.dtype.kind == "i" and s.min() < 0:
+        raise NCSValueError("seeds", _SEEDS, int(s.min()))
+    if s.dtype.kind == "u" and s.max() >= SEED_LIMIT:
+        raise NCSValueError("seeds", _SEEDS, int(s.max()))
     return s.astype(np.int64)
 
 
-@functools.lru_cache(maxsize=64)
+def resource_estimate(loop: LoopSpec, lanes: int, record: bool = False, threads: int | None = None) -> dict:
+    """Memory (bytes) a batch of ``lanes`` episodes holds at once, by part, and its plant ticks.
+
+    The parts: the plant's period response, ``3 (m+1) m`` doubles while it is built (``m = Ts/h``,
+    so it grows as ``(Ts/h)^2``); each engine thread's per-episode schedule, about 20 numbers per
+    sampling instant; each lane's results (and, recorded, 3 numbers per sampling instant).
+    """
+    g = loop.grid
+    m, K = g.m, g.n_samples
+    threads = numba.get_num_threads() if threads is None else threads
+    parts = {"period": 8.0 * (3 * (m + 1) * m + 8 * (m + 1)),
+             "schedule": threads * 8.0 * (20 * (K + 2) + 8 * m),
+             "lanes": float(lanes) * (320.0 + (8.0 * (3 * K + 1) if record else 0.0))}
+    return {"bytes": sum(parts.values()), "parts": parts, "ticks": float(lanes) * g.n_ticks, "m": m, "K": K}
+
+
+def check_resources(loop: LoopSpec, lanes: int, record: bool = False, what: str = "simulation",
+                    episodes: int | None = None) -> None:
+    """Refuse, before anything is computed, a batch of ``lanes`` episodes whose memory, or a
+    command of ``episodes`` episodes (default: this batch's) whose plant ticks, exceed the limits
+    of :mod:`ncs_core.limits`."""
+    est = resource_estimate(loop, lanes, record)
+    part = max(est["parts"], key=est["parts"].get)
+    name, hint = {
+        "period": (f"h (Ts/h = {est['m']} plant ticks per sampling period)",
+                   "the plant's period response grows as (Ts/h)^2: a larger h"),
+        "schedule": (f"horizon (T/Ts = {est['K']} sampling instants)", "a shorter horizon or a longer Ts"),
+        "lanes": (f"{what} of {lanes} episodes", "fewer seeds, repeats or candidates"
+                  + (" (or no recording)" if record else "")),
+    }[part]
+    limits.check_memory(name, est["bytes"], hint)
+    n = lanes if episodes is None else episodes
+    limits.check_ticks(f"{what} ({n} episodes x {loop.grid.n_ticks} plant ticks)", float(n) * loop.grid.n_ticks,
+                       "fewer episodes, a shorter horizon or a larger h")
+
+
+#: Discretised plants and period responses by value (:func:`_plant_key`), at most 64 of each.
+_PLANTS: dict = {}
+_PERIODS: dict = {}
+
+
+def _plant_key(loop: LoopSpec) -> tuple:
+    """What a plant's discretisation depends on, by value: loops that differ only in their network
+    (a sweep's cells, a loop unpickled on a worker) share one discretised plant."""
+    p = loop.plant
+    return tuple(p.num.tolist()), tuple(p.den.tolist()), p.delay, loop.grid.h
+
+
+def _remember(cache: dict, key, make):
+    hit = cache.get(key)
+    if hit is None:
+        hit = cache[key] = make()
+        if len(cache) > 64:
+            cache.pop(next(iter(cache)))
+    return hit
+
+
 def _plant(loop: LoopSpec) -> DiscretePlant:
-    return DiscretePlant.from_tf(loop.plant, loop.grid.h)
+    return _remember(_PLANTS, _plant_key(loop), lambda: DiscretePlant.from_tf(loop.plant, loop.grid.h))
 
 
-@functools.lru_cache(maxsize=64)
 def _period(loop: LoopSpec) -> PeriodResponse:
-    return PeriodResponse.of(_plant(loop), loop.grid.m)
+    return _remember(_PERIODS, _plant_key(loop) + (loop.grid.m,), lambda: PeriodResponse.of(_plant(loop), loop.grid.m))
 
 
 @functools.lru_cache(maxsize=4096)
@@ -83,7 +170,18 @@ def _controller(row: tuple, opts, Ts: float) -> DiscreteController:
 
 
 def controllers_for(loop: LoopSpec, params: np.ndarray) -> list[DiscreteController]:
-    return [_controller(tuple(float(x) for x in row), loop.controller, loop.grid.Ts) for row in params]
+    """The discretised controller of each row; a realisation that is not finite (an Oustaloup
+    filter of too high an order over too wide a band overflows) is refused."""
+    with np.errstate(all="ignore"):
+        out = [_controller(tuple(float(x) for x in row), loop.controller, loop.grid.Ts) for row in params]
+    for row, c in zip(params, out):
+        if not (np.all(np.isfinite(c.Ad)) and np.all(np.isfinite(c.Bd)) and np.all(np.isfinite(c.Cd))
+                and np.isfinite(c.Dd)):
+            o = loop.controller.oustaloup
+            raise NCSValueError("controller realisation", "finite discretised matrices (a lower Oustaloup N "
+                                "or a narrower band)", f"non-finite values for params {[float(x) for x in row]} "
+                                f"with Oustaloup N = {o.N}, band [{o.wb:g}, {o.wh:g}] rad/s")
+    return out
 
 
 def pack_controllers(ctrls: list[DiscreteController]) -> tuple[np.ndarray, ...]:
@@ -124,12 +222,15 @@ def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | 
     """
     if not isinstance(loop, LoopSpec):
         raise v.NCSTypeError("loop", "a LoopSpec", loop)
+    if isinstance(seeds, (range, np.ndarray, list, tuple)):  # before a huge request is materialised
+        check_resources(loop, max(int(np.size(seeds)) if isinstance(seeds, np.ndarray) else len(seeds), 1), record)
     s = as_seeds(seeds)
     p = as_params(params, s.size)
     if s.size == 1 and p.shape[0] > 1:
         s = np.repeat(s, p.shape[0])
     if p.shape[0] != s.size:
         raise NCSValueError("seeds", f"one seed per parameter row ({p.shape[0]})", f"{s.size} seeds")
+    check_resources(loop, s.size, record)
     # lanes with the same gains (the seeds of one candidate) share one discretised controller
     rows, cidx = unique_rows(p)
     ctrls = controllers_for(loop, rows)

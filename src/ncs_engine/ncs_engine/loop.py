@@ -92,6 +92,13 @@ class LoopSpec:
         if not isinstance(self.plant, TransferFunction):
             raise v.NCSTypeError("plant", "a TransferFunction", self.plant)
         v.real("setpoint", self.setpoint)
+        for name, typ in (("network", NetworkSpec), ("grid", TimeGrid), ("disturbance", Disturbance),
+                          ("cost", CostSpec), ("controller", ControllerOptions)):
+            if not isinstance(getattr(self, name), typ):
+                raise v.NCSTypeError(name, f"a {typ.__name__}", getattr(self, name))
+        if self.disturbance.size != 0.0 and self.disturbance.start >= self.grid.T:
+            raise v.NCSValueError("disturbance start", f"a time within the horizon [0, {self.grid.T:g}) s (a "
+                                  "disturbance that starts later never acts)", self.disturbance.start)
 
     @classmethod
     def paper(cls, plant: str | TransferFunction = "P1", network: bool = True, **kw: Any) -> "LoopSpec":

@@ -20,5 +20,8 @@ def register(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:  # pragma: no cover - kept for callers of the old name
-    from ncs_tuner.cli import cmd_tune
+    try:  # optional, as in register(): ncs_tuner depends on this package, not the other way round
+        from ncs_tuner.cli import cmd_tune
+    except ImportError:
+        raise SystemExit("ncs main: needs the ncs_tuner package, which is not installed") from None
     return cmd_tune(a)

@@ -6,6 +6,8 @@ from typing import Sequence
 
 import numpy as np
 
+from ncs_core.fileio import save_figure
+
 from .result import EpisodeBatch
 
 
@@ -49,9 +51,8 @@ def plot_batches(batches: Sequence[EpisodeBatch], labels: Sequence[str], path: s
         fig.text(0.01, 0.005, caption, fontsize=7, wrap=True, va="bottom")
         fig.subplots_adjust(bottom=0.14)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
     return path

@@ -43,6 +43,13 @@ class LaneRelay:
     def send(self, stamp: int, values: np.ndarray) -> None:
         self.values[:, stamp] = values
 
+    def release_span(self, last_tick: int) -> tuple[int, int]:
+        """Like :meth:`release`, as the span ``[p, q)`` of the arrival-ordered events
+        (``ev_lane``, ``ev_stamp``, ``ev_tick``; values ``values[lane, stamp]``)."""
+        q = int(np.searchsorted(self.ev_tick, last_tick, side="right"))
+        p, self._p = self._p, q
+        return p, q
+
     def release(self, last_tick: int) -> np.ndarray:
         """Accepted packets arriving up to ``last_tick`` not yet released: rows (lane, stamp, tick, value)."""
         q = int(np.searchsorted(self.ev_tick, last_tick, side="right"))

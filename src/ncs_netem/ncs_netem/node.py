@@ -1,106 +1,503 @@
-"""The network-emulator relay node: both paths of the loop, for every lane.
+"""The netem loop relay node: the network of the loop, the receivers' buffers, and the episode's
+conductor and clock master.
 
-It holds each packet for its random delay, loses it with its probability and applies the
-time-stamp filter of the receiving end: the same channel objects as the engine
-(:class:`ncs_netem.lanes.LaneRelay` over :func:`ncs_netem.schedule`), seeded per lane with the
-episode's seeds. On a ``sensor`` block (instants k .. k + B - 1, the episode's ``block``) it
-releases the measurements that arrived by tick (k + B - 1) m, each with its arrival tick
-(``sc_delivered``); on a ``command`` block, the commands that land in the block's ticks
-(``ca_delivered``). Per-path packet counts are published with ``done``.
+It serves the ``/ncs/run_episode`` action (ncs_interfaces/action/RunEpisode). For a goal it
+checks the loop's description against its own parameters, waits until every participant of the
+protocol's topics is there (naming the one it waits for), calls ``~/prepare`` on the project's
+own nodes that take part (plant, controller, recorder; an outside node has none), calls the
+plant's ``/ncs/plant/reset``, and then runs the lock-step: on the sensor's sample of instant k it
+publishes ``/clock = k Ts`` and the measurement the controller holds at instant k; on the
+controller's command for instant k, the input the actuator holds in every plant tick of period k.
+Network and receivers are :class:`ncs_netem.loop.LoopNetwork` (the engine's packet fates, TSO
+buffers and hold rules). At the end it publishes the per-path packet counts on ``/diagnostics``,
+asks the recorder to close the recording (``/ncs/recorder/close``) and returns the result.
+
+With ``real_time_factor`` > 0 every instant is held until its wall-clock time; an instant whose
+sample comes later than half a period after that is an overrun, counted against the node that
+took longest in the period before it.
 """
 from __future__ import annotations
 
-from rcl_interfaces.msg import ParameterDescriptor
+import array
+import json
+import time
+
+import numpy as np
 from rclpy.node import Node
 
-from ncs_core import TimeGrid, wire
-from ncs_core.rosnode import Handshake, episode_of, lean_events, qos, recorded_qos, spin_main, traced
+from ncs_core import TimeGrid
+from ncs_core.errors import NCSValueError
+from ncs_ros import blocks, topics
+from ncs_ros.params import Param, Parameters
+from ncs_ros.rosnode import lean_events, qos, recorded_qos, spin_main, traced
+from ncs_ros.stamps import instant_of, period_ns, time_msg
 
 from . import delay as dl
-from .channel import COUNT_FIELDS, ChannelSpec, PathArrays
-from .lanes import LaneRelay
-from .rng import STREAM_CA, STREAM_SC
+from .channel import COUNT_FIELDS, ChannelSpec, NetworkSpec
+from .loop import LoopNetwork
+
+SPECS = tuple(
+    p for path, label in (("sc", "sensor -> controller"), ("ca", "controller -> actuator")) for p in (
+        Param(f"delay_{path}", "uniform:0:0.1", f"{label} delay law (the --delay vocabulary, ncs_netem.delay.parse)"),
+        Param(f"drop_{path}", 0.1, f"{label} drop probability", 0.0, 1.0),
+        Param(f"tso_{path}", True, f"{label}: time-stamp ordered buffer at the receiver"),
+    )) + (
+    Param("arrival", "exclusive", "when a packet counts as arrived (docs/modelling.md)",
+          choices=("exclusive", "inclusive")),
+    Param("Ts", 0.01, "sampling period [s]", 1e-6, 3600.0),
+    Param("h", 0.001, "plant tick [s]", 1e-9, 3600.0),
+    Param("horizon", 40.0, "episode length T [s]", 1e-6, 1e7),
+    Param("real_time_factor", 0.0, "0: as fast as the lock-step goes; 1: wall-clock pacing (2: twice as fast)",
+          0.0, 1e3),
+    Param("wait_timeout", 60.0, "seconds to wait for a participant, a service or a message before the episode "
+                                "fails naming it", 0.1, 86400.0, live=True),
+    Param("feedback_every", 100, "action feedback every this many sampling instants", 1, 10**9, integer=True,
+          live=True),
+)
+
+ROLES = ("plant", "controller", "recorder")
 
 
-class NetemNode(Node):
+def network_of(v: dict) -> NetworkSpec:
+    return NetworkSpec(*(ChannelSpec(dl.parse(v[f"delay_{p}"]), v[f"drop_{p}"], bool(v[f"tso_{p}"]), v["arrival"])
+                         for p in ("sc", "ca")))
+
+
+def check_values(v: dict) -> None:
+    """What the model objects refuse: the delay laws, loss probabilities, arrival rule and grid."""
+    network_of(v)
+    period_ns(TimeGrid(v["Ts"], v["h"], v["horizon"]).Ts)
+
+
+class EpisodeFailed(RuntimeError):
+    pass
+
+
+class Episode:
+    """The state of the running episode."""
+
+    def __init__(self, number: int, goal, net: LoopNetwork, grid: TimeGrid, protocol: str, rtf: float):
+        self.number, self.goal, self.net, self.grid, self.protocol, self.rtf = number, goal, net, grid, protocol, rtf
+        self.names = topics.topics(protocol)
+        self.ts_ns, self.h_ns = period_ns(grid.Ts), round(grid.h * 1e9)
+        self.sent = {k: 0 for k in ("sensor", "measurement", "command", "actuation", "clock")}
+        self.error: str | None = None
+        self.finished = False
+        self.progress = time.monotonic()
+        self.waiting_for = "the plant's sample of instant 0"
+        self.overruns: dict[str, int] = {}
+        self.t_meas = self.t_act = self.t_wall0 = None
+        self.hop = {"controller": 0.0, "plant": 0.0}
+        self.role_names = {"plant": "plant", "controller": "controller"}
+        self.last_feedback = 0
+        from rclpy.task import Future
+        self.done = Future()          # set when the episode ends or fails
+        self.gh = None
+
+
+class LoopRelayNode(Node):
     def __init__(self):
         super().__init__("netem")
-        d = self.declare_parameter
-        for path in ("sc", "ca"):
-            d(f"delay_{path}", "uniform:0:0.1", ParameterDescriptor(description=f"{path} delay law (ncs_netem.delay.parse)"))
-            d(f"drop_{path}", 0.1, ParameterDescriptor(description=f"{path} drop probability in [0, 1]"))
-            d(f"tso_{path}", True, ParameterDescriptor(description=f"{path} time-stamp ordered buffer"))
-        d("arrival", "exclusive", ParameterDescriptor(description="exclusive | inclusive"))
-        d("Ts", 0.01)
-        d("h", 0.001)
-        d("horizon", 40.0)
-        from std_msgs.msg import Float64MultiArray, String
+        self.ep: Episode | None = None
+        self.count = 0
+        self.prm = Parameters(self, SPECS, busy=self._busy, model_check=check_values)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from ncs_interfaces.action import RunEpisode
+        from ncs_interfaces.msg import LaneBlock, Sample, Ticks
+        from ncs_interfaces.srv import CloseRecording, PrepareEpisode
+        from rclpy.action import ActionServer, CancelResponse, GoalResponse
+        from rosgraph_msgs.msg import Clock
+        from std_srvs.srv import Trigger
+        rq, ev = recorded_qos(), lean_events
+        self.pub = {
+            "single": {"measurement": self.create_publisher(Sample, topics.SINGLE["measurement"], rq,
+                                                            event_callbacks=ev("pub")),
+                       "actuation": self.create_publisher(Ticks, topics.SINGLE["actuation"], rq,
+                                                          event_callbacks=ev("pub"))},
+            "lanes": {s: self.create_publisher(LaneBlock, topics.LANES[s], rq, event_callbacks=ev("pub"))
+                      for s in ("measurement", "actuation")},
+        }
+        self.clock = self.create_publisher(Clock, topics.CLOCK, rq, event_callbacks=ev("pub"))
+        self.diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, rq, event_callbacks=ev("pub"))
         q = qos()
-        rq = recorded_qos()  # topics the recorder must get in full
-        self.sc_pub = self.create_publisher(Float64MultiArray, "sc_delivered", rq, event_callbacks=lean_events("pub"))
-        self.ca_pub = self.create_publisher(Float64MultiArray, "ca_delivered", rq, event_callbacks=lean_events("pub"))
-        self.done_pub = self.create_publisher(String, "done", rq, event_callbacks=lean_events("pub"))
-        ack = self.create_publisher(String, "ack", q, event_callbacks=lean_events("pub"))
-        self.create_subscription(String, "episode", self.on_episode, q, event_callbacks=lean_events("sub"))
-        self.create_subscription(Float64MultiArray, "sensor", self.on_sensor, q, event_callbacks=lean_events("sub"))
-        self.create_subscription(Float64MultiArray, "command", self.on_command, q, event_callbacks=lean_events("sub"))
-        self.hs = Handshake(self, {self.sc_pub: 2, self.ca_pub: 2}, ack)
-        self.sc = self.ca = None
+        self.create_subscription(Sample, topics.SINGLE["sensor"], self.on_sensor, q, event_callbacks=ev("sub"))
+        self.create_subscription(Sample, topics.SINGLE["command"], self.on_command, q, event_callbacks=ev("sub"))
+        self.create_subscription(LaneBlock, topics.LANES["sensor"], self.on_sensor_block, q, event_callbacks=ev("sub"))
+        self.create_subscription(LaneBlock, topics.LANES["command"], self.on_command_block, q,
+                                 event_callbacks=ev("sub"))
+        self.prepare = {r: self.create_client(PrepareEpisode, topics.prepare_service(r)) for r in ROLES}
+        self.reset = self.create_client(Trigger, topics.PLANT_RESET)
+        self.close = self.create_client(CloseRecording, topics.RECORDER_CLOSE)
+        self._m, self._a, self._c = Sample(), Ticks(), Clock()
+        self.action = ActionServer(
+            self, RunEpisode, topics.RUN_EPISODE, execute_callback=self.execute,
+            goal_callback=lambda _g: GoalResponse.REJECT if self.ep is not None else GoalResponse.ACCEPT,
+            cancel_callback=lambda _g: CancelResponse.ACCEPT)
+        from rclpy.clock import Clock as RClock, ClockType
+        self._steady = RClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.5, self._watchdog, clock=self._steady)
 
-    def channel(self, path: str) -> ChannelSpec:
-        p = self.get_parameter
-        return ChannelSpec(dl.parse(p(f"delay_{path}").value), p(f"drop_{path}").value, bool(p(f"tso_{path}").value),
-                           p("arrival").value)
+    def _busy(self) -> str | None:
+        if self.ep is not None:
+            return f"episode {self.ep.number} is running"
+        return None
 
-    def on_episode(self, msg) -> None:
-        ep = episode_of(msg)
-        if self.hs.repeated(ep):
+    # ---- waiting (coroutines on the node's executor) --------------------------------------------
+    async def _sleep(self, dt: float) -> None:
+        from rclpy.task import Future
+        fut = Future()
+        timer = self.create_timer(dt, lambda: fut.done() or fut.set_result(None), clock=self._steady)
+        try:
+            await fut
+        finally:
+            self.destroy_timer(timer)
+
+    async def _until(self, missing, gh, what_timeout: str) -> None:
+        """Poll ``missing()`` (a description of what is missing, or None) until it is None."""
+        timeout = float(self.prm.value("wait_timeout"))
+        t0 = time.monotonic()
+        said = None
+        while True:
+            why = missing()
+            if why is None:
+                return
+            if gh.is_cancel_requested:
+                raise EpisodeFailed("cancelled while " + why)
+            if why != said:
+                self.get_logger().info(why)
+                said = why
+            if time.monotonic() - t0 > timeout:
+                raise EpisodeFailed(f"timed out after {timeout:g} s {why} ({what_timeout})")
+            await self._sleep(0.05)
+
+    def _endpoints(self, topic: str, subs: bool) -> list:
+        info = self.get_subscriptions_info_by_topic(topic) if subs else self.get_publishers_info_by_topic(topic)
+        me = self.get_name()
+        # an endpoint whose node is not known yet (early in discovery) is not counted
+        return [e for e in info if not (e.node_name == me and e.node_namespace == self.get_namespace())
+                and e.node_name not in ("_NODE_NAME_UNKNOWN_", "")]
+
+    def _missing(self, names: dict) -> str | None:
+        """What the protocol still waits for: each role's publishers and subscriptions, and that
+        this node's own publishers are matched to every subscriber the graph shows."""
+        def others(topic, subs, role):
+            eps = self._endpoints(topic, subs)
+            return [e for e in eps if (e.node_name == "recorder") == (role == "recorder")]
+        need = [(names["sensor"], False, "plant", "a publisher of"), (names["actuation"], True, "plant", "a subscriber of"),
+                (names["measurement"], True, "controller", "a subscriber of"),
+                (names["command"], False, "controller", "a publisher of")]
+        need += [(names[s], True, "recorder", "the recorder's subscription of") for s in
+                 ("sensor", "measurement", "command", "actuation", "output")]
+        need += [(topics.CLOCK, True, "recorder", "the recorder's subscription of"),
+                 (topics.DIAGNOSTICS, True, "recorder", "the recorder's subscription of")]
+        for topic, subs, role, what in need:
+            eps = others(topic, subs, role)
+            if not eps:
+                who = "the recorder" if role == "recorder" else f"the {role}"
+                return f"waiting for {what} {topic}: {who}"
+            if role in ("plant", "controller") and self.ep is not None:
+                self.ep.role_names[role] = eps[0].node_name
+        proto = self.ep.protocol
+        for sig, pub in self.pub[proto].items():
+            n = len(self._endpoints(names[sig], True))
+            if pub.get_subscription_count() < n:
+                return f"waiting for {names[sig]} to match its {n} subscribers"
+        for pub, topic in ((self.clock, topics.CLOCK), (self.diag, topics.DIAGNOSTICS)):
+            if pub.get_subscription_count() < 1:
+                return f"waiting for {topic} to match the recorder"
+        return None
+
+    def _graph_nodes(self) -> set:
+        return {n for n, ns in self.get_node_names_and_namespaces() if ns == self.get_namespace()}
+
+    # ---- the action ---------------------------------------------------------------------------
+    async def execute(self, gh):
+        from ncs_interfaces.action import RunEpisode
+        res = RunEpisode.Result()
+        t0 = time.monotonic()
+        try:
+            ep = self._start(gh.request)
+            ep.gh = gh
+            self.ep = ep
+            await self._until(lambda: self._missing(ep.names), gh, "the participants of the loop")
+            await self._prepare_all(gh, ep)
+            await self._until(lambda: None if self.reset.service_is_ready() else
+                              f"waiting for the service {topics.PLANT_RESET}: the plant", gh, "the plant's reset")
+            ep.t_wall0 = time.monotonic()
+            ep.progress = time.monotonic()
+            r = await self.reset.call_async(self._trigger())
+            if not r.success:
+                raise EpisodeFailed(f"the plant refused the reset: {r.message}")
+            await ep.done
+            if ep.error:
+                raise EpisodeFailed(ep.error)
+            wall = time.monotonic() - ep.t_wall0
+            path = await self._close_recording(gh, ep)
+            res.success, res.message, res.recording = True, "episode complete", path
+            self._fill(res, ep, wall)
+            gh.succeed()
+        except (EpisodeFailed, ValueError, TypeError) as exc:
+            self.get_logger().error(f"episode failed: {exc}")
+            res.success, res.message = False, str(exc)
+            res.wall_s = time.monotonic() - t0
+            if self.ep is not None:
+                self._fill(res, self.ep, res.wall_s)
+            if gh.is_cancel_requested:
+                gh.canceled()
+            else:
+                gh.abort()
+        finally:
+            self.ep = None
+        return res
+
+    def _trigger(self):
+        from std_srvs.srv import Trigger
+        return Trigger.Request()
+
+    def _start(self, goal) -> Episode:
+        v = self.prm.values()
+        grid = TimeGrid(v["Ts"], v["h"], v["horizon"])
+        net = network_of(v)
+        if goal.protocol not in topics.PROTOCOLS:
+            raise NCSValueError("protocol", "'single' or 'lanes'", goal.protocol)
+        seeds = [int(s) for s in goal.seeds] or [0]
+        if goal.protocol == "single" and (len(seeds) != 1 or goal.block > 1):
+            raise NCSValueError("single-lane protocol", "one seed and block 0 or 1",
+                                f"{len(seeds)} seeds, block {goal.block}")
+        if not goal.loop_json:
+            raise NCSValueError("loop_json", "the loop's description (LoopSpec.to_dict as JSON)", "an empty string")
+        try:
+            d = json.loads(goal.loop_json)
+            their_net, their_grid = NetworkSpec.from_dict(d["network"]), TimeGrid(**d["grid"])
+        except (ValueError, TypeError, KeyError) as exc:
+            raise NCSValueError("loop_json", "the loop's description (LoopSpec.to_dict as JSON) with its network "
+                                             "and grid", f"{type(exc).__name__}: {exc}") from None
+        if their_net.to_dict() != net.to_dict() or their_grid != grid:
+            raise NCSValueError("loop_json", f"the relay's network {net.to_dict()} and grid {grid}",
+                                f"network {their_net.to_dict()} and grid {their_grid}")
+        rtf = float(v["real_time_factor"])
+        if rtf > 0 and goal.block > 1:
+            raise NCSValueError("block", f"1 under wall-clock pacing (real_time_factor {rtf:g})", goal.block)
+        self.count += 1
+        return Episode(self.count, goal, LoopNetwork(net, seeds, grid), grid, goal.protocol, rtf)
+
+    async def _prepare_all(self, gh, ep: Episode) -> None:
+        """``~/prepare`` on the project's own nodes that take part (those the graph shows under their
+        project names: plant, controller, recorder; an outside node is not prepared)."""
+        from ncs_interfaces.srv import PrepareEpisode
+        g = ep.goal
+        present = self._graph_nodes()
+        for role in ROLES:
+            if role not in present or (role != "recorder" and ep.role_names.get(role) != role):
+                continue
+            cli = self.prepare[role]
+            await self._until(lambda: None if cli.service_is_ready() else
+                              f"waiting for the service {topics.prepare_service(role)}: the {role}", gh, "prepare")
+            req = PrepareEpisode.Request(episode=ep.number, name=g.name or f"episode_{ep.number}",
+                                         seeds=[int(s) for s in g.seeds] or [0], block=int(g.block) or 1,
+                                         protocol=g.protocol, loop_json=g.loop_json)
+            r = await cli.call_async(req)
+            if not r.success:
+                raise EpisodeFailed(f"the {role} refused the episode: {r.message}")
+
+    async def _close_recording(self, gh, ep: Episode) -> str:
+        from ncs_interfaces.srv import CloseRecording
+        await self._until(lambda: None if self.close.service_is_ready() else
+                          f"waiting for the service {topics.RECORDER_CLOSE}: the recorder", gh, "close")
+        S = ep.sent["sensor"]
+        names = ep.names
+        announced = {names["sensor"]: S, names["measurement"]: S - 1, names["command"]: S - 1,
+                     names["actuation"]: S - 1, names["output"]: S - 1, topics.CLOCK: S, topics.DIAGNOSTICS: 1}
+        counts = {"count_fields": list(COUNT_FIELDS), **{k: v for k, v in ep.net.counts().items() if k != "fields"},
+                  "overruns": ep.overruns}
+        req = CloseRecording.Request(episode=ep.number, topics=list(announced), counts=list(announced.values()),
+                                     counts_json=json.dumps(counts))
+        r = await self.close.call_async(req)
+        if not r.success:
+            raise EpisodeFailed(f"the recorder could not close the recording: {r.message}")
+        return r.path
+
+    def _fill(self, res, ep: Episode, wall: float) -> None:
+        c = ep.net.counts()
+        res.count_fields = list(COUNT_FIELDS)
+        res.counts_sc = [int(x) for row in c["sc"] for x in row]
+        res.counts_ca = [int(x) for row in c["ca"] for x in row]
+        res.instants = int(ep.net.next_actuate)
+        res.overruns = int(sum(ep.overruns.values()))
+        res.overrun_nodes = list(ep.overruns)
+        res.overrun_counts = [int(n) for n in ep.overruns.values()]
+        res.wall_s = float(wall)
+
+    def _feedback(self, gh, ep: Episode) -> None:
+        k = ep.net.next_actuate
+        if k - ep.last_feedback >= int(self.prm.value("feedback_every")):
+            from ncs_interfaces.action import RunEpisode
+            gh.publish_feedback(RunEpisode.Feedback(instant=k, instants=ep.net.K))
+            ep.last_feedback = k
+
+    def _watchdog(self) -> None:
+        ep = self.ep
+        if ep is None or ep.t_wall0 is None or ep.finished or ep.error:
             return
-        p = self.get_parameter
-        g = TimeGrid(p("Ts").value, p("h").value, p("horizon").value)
-        self.g = g
-        seeds = [int(s) for s in ep["seeds"]]
-        args = (seeds, g.n_samples, g.m, g.h, g.n_ticks)
-        self.sc = LaneRelay(PathArrays.of(self.channel("sc"), STREAM_SC), *args)
-        self.ca = LaneRelay(PathArrays.of(self.channel("ca"), STREAM_CA), *args)
-        self.episode = ep["episode"]
-        self.blocks = 0
-        self.hs.request(ep)
+        timeout = float(self.prm.value("wait_timeout"))
+        if ep.gh is not None and ep.gh.is_cancel_requested:
+            self._fail("cancelled")
+        elif time.monotonic() - ep.progress > timeout:
+            self._fail(f"timed out after {timeout:g} s waiting for {ep.waiting_for}")
+
+    # ---- the lock-step ------------------------------------------------------------------------
+    def _fail(self, why: str) -> None:
+        ep = self.ep
+        if ep is not None and ep.error is None:
+            ep.error = why
+            if not ep.done.done():
+                ep.done.set_result(False)
+
+    def _pace(self, ep: Episode, k: int) -> None:
+        """Wall-clock mode: hold instant ``k`` until its time; late by more than half a period: an
+        overrun, counted against the node that took longest in the period before."""
+        due = ep.t_wall0 + k * ep.grid.Ts / ep.rtf
+        now = time.monotonic()
+        if now < due:
+            time.sleep(due - now)
+        elif k > 0 and now - due > 0.5 * ep.grid.Ts / ep.rtf:
+            role = max(ep.hop, key=ep.hop.get)
+            name = ep.role_names.get(role, role)
+            ep.overruns[name] = ep.overruns.get(name, 0) + 1
+
+    def _publish_clock(self, ep: Episode, k: int) -> None:
+        time_msg(k * ep.ts_ns, self._c.clock)
+        self.clock.publish(self._c)
+        ep.sent["clock"] += 1
+
+    def _sensor(self, ep: Episode, k0: int, Y: np.ndarray):
+        """The plant's samples from instant ``k0``: the held measurements, or None at the end."""
+        if k0 != ep.net.next_measure or ep.net.next_measure != ep.net.next_actuate:
+            self._fail(f"sensor sample stamped instant {k0}: expected instant {ep.net.next_measure} "
+                       f"(one sample per instant, after the actuation of the period before)")
+            return None
+        now = time.monotonic()
+        if ep.t_act is not None:
+            ep.hop["plant"] = now - ep.t_act
+        ep.progress = now
+        ep.sent["sensor"] += 1
+        if ep.rtf > 0:
+            self._pace(ep, k0)
+        self._publish_clock(ep, k0)
+        if k0 == ep.net.K:
+            self._finish(ep)
+            return None
+        value, origin = ep.net.measure(k0, Y)
+        ep.waiting_for = f"the command of instant {k0} from the controller ({ep.names['command']})"
+        ep.t_meas = time.monotonic()
+        return value, origin
 
     @traced
     def on_sensor(self, msg) -> None:
-        if self.sc is None:
+        ep = self.ep
+        if ep is None or ep.protocol != "single" or ep.t_wall0 is None:
             return
-        k0, t, y = wire.decode(msg)
-        for i in range(y.shape[0]):
-            self.sc.send(k0 + i, y[i])
-        rows = self.sc.release((k0 + y.shape[0] - 1) * self.g.m)
-        self.sc_pub.publish(wire.encode(k0, t, rows, ("field", "packets")))
+        try:
+            k = instant_of(msg.header.stamp, ep.ts_ns)
+        except ValueError as exc:
+            return self._fail(f"{ep.names['sensor']}: {exc}")
+        held = self._sensor(ep, k, np.array([[msg.value]]))
+        if held is None:
+            return
+        value, origin = held
+        m = self._m
+        time_msg(k * ep.ts_ns, m.header.stamp)
+        time_msg(int(origin[0, 0]) * ep.ts_ns if origin[0, 0] >= 0 else -1, m.origin)
+        m.value = float(value[0, 0])
+        self.pub["single"]["measurement"].publish(m)
+        ep.sent["measurement"] += 1
+
+    @traced
+    def on_sensor_block(self, msg) -> None:
+        ep = self.ep
+        if ep is None or ep.protocol != "lanes" or ep.t_wall0 is None:
+            return
+        try:
+            first, Y, _ = blocks.decode(msg, ep.net.L)
+        except ValueError as exc:
+            return self._fail(f"{ep.names['sensor']}: {exc}")
+        held = self._sensor(ep, first, Y)
+        if held is None:
+            return
+        value, origin = held
+        self.pub["lanes"]["measurement"].publish(blocks.encode(first, ep.ts_ns, value, origin))
+        ep.sent["measurement"] += 1
+
+    def _command(self, ep: Episode, k0: int, U: np.ndarray):
+        if k0 != ep.net.next_actuate or k0 + U.shape[0] != ep.net.next_measure:
+            self._fail(f"command stamped instant {k0} ({U.shape[0]} instants): expected exactly one command per "
+                       f"measurement, stamped with the measurement's header.stamp (instant {ep.net.next_actuate})")
+            return None
+        now = time.monotonic()
+        ep.hop["controller"] = now - ep.t_meas
+        ep.progress = now
+        ep.sent["command"] += 1
+        held = ep.net.actuate(k0, U)
+        if ep.gh is not None:
+            self._feedback(ep.gh, ep)
+        ep.waiting_for = f"the plant's sample of instant {ep.net.next_actuate} ({ep.names['sensor']})"
+        ep.t_act = time.monotonic()
+        return held
 
     @traced
     def on_command(self, msg) -> None:
-        if self.ca is None:
+        ep = self.ep
+        if ep is None or ep.protocol != "single" or ep.t_wall0 is None:
             return
-        k0, t, u = wire.decode(msg)
-        n = u.shape[0]
-        for i in range(n):
-            self.ca.send(k0 + i, u[i])
-        g = self.g
-        rows = self.ca.release((k0 + n) * g.m - 1)
-        self.ca_pub.publish(wire.encode(k0, t, rows, ("field", "packets")))
-        self.blocks += 1
-        if k0 + n == g.n_samples:
-            counts = {"sc": self.sc.counts_array().tolist(), "ca": self.ca.counts_array().tolist(),
-                      "fields": list(COUNT_FIELDS)}
-            b = self.blocks
-            self.done_pub.publish(wire.control({"episode": self.episode, "node": "netem", "counts": counts,
-                                                # what the recorder must have before it closes
-                                                # (it hears the same command topic netem relayed)
-                                                "messages": {"sc_delivered": b, "ca_delivered": b, "command": b}}))
+        try:
+            k = instant_of(msg.header.stamp, ep.ts_ns)
+        except ValueError as exc:
+            return self._fail(f"{ep.names['command']}: {exc}")
+        held = self._command(ep, k, np.array([[msg.value]]))
+        if held is None:
+            return
+        a = self._a
+        time_msg(k * ep.ts_ns, a.header.stamp)
+        a.tick = ep.grid.h
+        a.values = array.array("d", held[0].tobytes())
+        self.pub["single"]["actuation"].publish(a)
+        ep.sent["actuation"] += 1
+
+    @traced
+    def on_command_block(self, msg) -> None:
+        ep = self.ep
+        if ep is None or ep.protocol != "lanes" or ep.t_wall0 is None:
+            return
+        try:
+            first, U, _ = blocks.decode(msg, ep.net.L)
+        except ValueError as exc:
+            return self._fail(f"{ep.names['command']}: {exc}")
+        held = self._command(ep, first, U)
+        if held is None:
+            return
+        self.pub["lanes"]["actuation"].publish(blocks.encode(first * ep.grid.m, ep.h_ns, held.T))
+        ep.sent["actuation"] += 1
+
+    def _finish(self, ep: Episode) -> None:
+        """After the plant's last sample: the per-path counts on /diagnostics."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        arr = DiagnosticArray()
+        time_msg(ep.net.K * ep.ts_ns, arr.header.stamp)
+        c = ep.net.counts()
+        for path, label in (("sc", "sensor -> controller"), ("ca", "controller -> actuator")):
+            tot = np.asarray(c[path]).sum(axis=0)
+            arr.status.append(DiagnosticStatus(
+                level=DiagnosticStatus.OK, name=f"ncs_netem: {label}", hardware_id=f"{ep.net.L} lanes",
+                message=f"episode {ep.number}",
+                values=[KeyValue(key=f, value=str(int(n))) for f, n in zip(COUNT_FIELDS, tot)]))
+        self.diag.publish(arr)
+        ep.finished = True
+        if not ep.done.done():
+            ep.done.set_result(True)
 
 
 def main(args=None) -> int:
-    return spin_main(NetemNode, args)
+    return spin_main(LoopRelayNode, args, events=True)  # rclpy's EventsExecutor (ncs_ros.rosnode.make_executor)
 
 
 if __name__ == "__main__":

@@ -1,228 +1,224 @@
-"""The plant node: simulates the plant, samples the sensor, applies actuator commands on arrival,
-and publishes ``/clock`` as the simulation's time master.
+"""The plant node: simulates the plant for one lane or many and samples its sensor.
 
-With ``real_time_factor`` > 0 (1: real time, for hardware in the loop) each instant is held until
-its wall-clock time; instants that are already late are counted as overruns and reported.
+It serves ``/ncs/plant/reset`` (std_srvs/Trigger: bring every lane to rest and publish the sensor
+sample y[0]) and ``~/prepare`` (the episode's lanes, protocol and block). Single-lane protocol: on
+every ``/ncs/actuation`` (ncs_interfaces/Ticks: the input the actuator holds in each plant tick of
+period k, as the loop relay delivers it) it integrates the period, publishes ``/ncs/output`` (y at
+every tick of period k) and then ``/ncs/sensor`` (y[k + 1]; after the last period y[K]). Lanes
+protocol: the same with ``/ncs/lanes/*`` LaneBlocks of ``B`` periods; because the plant sees an
+input only after its dead time ``d``, it can sample the next block's ``B`` instants before that
+block's inputs have landed as long as ``(B - 1) m <= d`` (:func:`ncs_plant.max_block`). The
+actuator's hold and landing rule is the relay's (:class:`ncs_netem.loop.LoopNetwork`); this node
+only steps :class:`~ncs_plant.simulator.PlantSimulator`.
 
-Messages carry a block of ``B`` sampling periods (the episode's ``block``, default 1). Per block
-starting at instant ``k`` it publishes ``sensor`` (y of every lane at instants ``k .. k + B - 1``)
-and ``/clock = k Ts``, waits for the relay's ``ca_delivered`` of the block (the commands that land
-in its ticks), lands them, then advances the plant to the next block's instants and publishes that
-block's samples (the lock-step waits for them) and the ``plant_ticks`` of the periods it advanced.
-Before the first commands have landed the plant can already produce ``B`` samples because it sees
-an input only ``d`` ticks after it lands: ``B`` may be at most ``d // m + 1``
-(:func:`ncs_plant.max_block`), 1 for a plant without dead time. After the last block it publishes
-the remaining ticks, the final sample and ``done``.
+Every parameter is refused during an episode (with the reason) and used from the next one.
 """
 from __future__ import annotations
+
+import array
 
 import numpy as np
 from rclpy.node import Node
 
-from ncs_core import TimeGrid, wire
-from ncs_core.rosnode import Handshake, episode_of, lean_events, qos, recorded_qos, spin_main, traced
+from ncs_core import TimeGrid
+from ncs_core.errors import NCSValueError
+from ncs_ros import blocks, topics
+from ncs_ros.params import Param, Parameters
+from ncs_ros.rosnode import lean_events, qos, recorded_qos, spin_main, traced
+from ncs_ros.stamps import instant_of, period_ns, time_msg
 
 from .discrete import DiscretePlant
-from .presets import preset
+from .presets import PRESETS, preset
 from .simulator import PlantSimulator, max_block
 from .transfer_function import TransferFunction
+
+SPECS = (
+    Param("plant", "P1", "plant preset, or custom (then num, den, delay)", choices=tuple(PRESETS) + ("custom",)),
+    Param("num", [1.0], "custom plant: numerator coefficients, highest power first", -1e12, 1e12),
+    Param("den", [1.0, -1.0], "custom plant: denominator coefficients, highest power first", -1e12, 1e12),
+    Param("delay", 0.0, "custom plant: transport delay [s]", 0.0, 3600.0),
+    Param("Ts", 0.01, "sampling period [s]", 1e-6, 3600.0),
+    Param("h", 0.001, "plant tick [s]; Ts must be a whole number of ticks", 1e-9, 3600.0),
+    Param("horizon", 40.0, "episode length T [s]; a whole number of sampling periods", 1e-6, 1e7),
+    Param("disturbance_size", 0.0, "load disturbance step at the plant input", -1e6, 1e6),
+    Param("disturbance_start", 0.0, "load disturbance start [s]", 0.0, 1e7),
+    Param("divergence_bound", 1e3, "|y| above this at a sampling instant freezes the lane (scored by when)",
+          1e-12, 1e300),
+)
+
+
+def transfer_function(v: dict) -> TransferFunction:
+    if v["plant"] != "custom":
+        return preset(v["plant"])
+    return TransferFunction(v["num"], v["den"], v["delay"], name="custom")
+
+
+def check_values(v: dict) -> None:
+    """What the model objects refuse: the time grid and the transfer function."""
+    g = TimeGrid(v["Ts"], v["h"], v["horizon"])
+    DiscretePlant.from_tf(transfer_function(v), g.h)
+    period_ns(g.Ts)
 
 
 class PlantNode(Node):
     def __init__(self):
         super().__init__("plant")
-        d = self.declare_parameter
-        d("plant", "P1")
-        d("num", [0.0])
-        d("den", [0.0])
-        d("delay", 0.0)
-        d("Ts", 0.01)
-        d("h", 0.001)
-        d("horizon", 40.0)
-        d("disturbance_size", 0.0)
-        d("disturbance_start", 0.0)
-        d("divergence_bound", 1e3)
-        d("real_time_factor", 0.0)  # 0: as fast as the lock-step allows; 1: wall-clock pacing (HIL)
-        from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import Float64MultiArray, String
-        q = qos()
-        rq = recorded_qos()  # topics the recorder must get in full
-        self.clock_pub = self.create_publisher(Clock, "/clock", rq, event_callbacks=lean_events("pub"))
-        self.sensor_pub = self.create_publisher(Float64MultiArray, "sensor", rq, event_callbacks=lean_events("pub"))
-        self.ticks_pub = self.create_publisher(Float64MultiArray, "plant_ticks", rq, event_callbacks=lean_events("pub"))
-        self.done_pub = self.create_publisher(String, "done", rq, event_callbacks=lean_events("pub"))
-        ack = self.ack_pub = self.create_publisher(String, "ack", q, event_callbacks=lean_events("pub"))
-        self.create_subscription(String, "episode", self.on_episode, q, event_callbacks=lean_events("sub"))
-        self.create_subscription(String, "go", self.on_go, q, event_callbacks=lean_events("sub"))
-        self.create_subscription(Float64MultiArray, "ca_delivered", self.on_commands, q, event_callbacks=lean_events("sub"))
-        self.hs = Handshake(self, {self.sensor_pub: 2, self.ticks_pub: 1, self.done_pub: 1}, ack)
         self.sim = None
+        self.episode = None
+        self.prm = Parameters(self, SPECS, busy=self._busy, model_check=check_values)
+        from ncs_interfaces.msg import LaneBlock, Sample, Ticks
+        from ncs_interfaces.srv import PrepareEpisode
+        from std_srvs.srv import Trigger
+        rq = recorded_qos()
+        ev = lean_events
+        self.sensor = self.create_publisher(Sample, topics.SINGLE["sensor"], rq, event_callbacks=ev("pub"))
+        self.output = self.create_publisher(Ticks, topics.SINGLE["output"], rq, event_callbacks=ev("pub"))
+        self.sensor_lanes = self.create_publisher(LaneBlock, topics.LANES["sensor"], rq, event_callbacks=ev("pub"))
+        self.output_lanes = self.create_publisher(LaneBlock, topics.LANES["output"], rq, event_callbacks=ev("pub"))
+        self.create_subscription(Ticks, topics.SINGLE["actuation"], self.on_actuation, qos(),
+                                 event_callbacks=ev("sub"))
+        self.create_subscription(LaneBlock, topics.LANES["actuation"], self.on_block, qos(),
+                                 event_callbacks=ev("sub"))
+        self.create_service(PrepareEpisode, "~/prepare", self.on_prepare)
+        self.create_service(Trigger, topics.PLANT_RESET, self.on_reset)
+        self._s, self._t = Sample(), Ticks()
+        self.L, self.B, self.lanes_protocol = 1, 1, False
 
-    def _tf(self) -> TransferFunction:
-        p = self.get_parameter
-        name = p("plant").value
-        if name and name != "custom":
-            return preset(name)
-        return TransferFunction(p("num").value, p("den").value, p("delay").value, name="custom")
+    # ---- episode set-up -----------------------------------------------------------------------
+    def _busy(self) -> str | None:
+        if self.sim is not None and self.episode is not None and 0 < self.sim.tick < self.grid.n_ticks:
+            return f"episode {self.episode} is at instant {self.sim.tick // self.grid.m} of {self.grid.n_samples}"
+        return None
 
-    def on_episode(self, msg) -> None:
-        ep = episode_of(msg)
-        if self.hs.repeated(ep):
-            return
-        p = self.get_parameter
-        self.grid = TimeGrid(p("Ts").value, p("h").value, p("horizon").value)
-        self.L = len(ep["seeds"])
-        plant = DiscretePlant.from_tf(self._tf(), self.grid.h)
-        self.rtf = float(p("real_time_factor").value)
-        self.B = block_of(ep, plant, self.grid, self.rtf)
-        self.sim = PlantSimulator(plant, self.L, block=self.grid.m)
-        self.held = np.zeros(self.L)
-        self.alive = np.ones(self.L, bool)
-        self.period = 0  # the next period to advance
-        self.episode = ep["episode"]
-        size = p("disturbance_size").value
-        self.jd = int(round(p("disturbance_start").value / self.grid.h)) if size else -1
-        self.dsize = size
-        self.bound = p("divergence_bound").value
-        self.started = False
-        self.overruns = 0
-        self.sent = {"plant_ticks": 0, "sensor": 0, "/clock": 0}
-        self.hs.request(ep)
+    def on_prepare(self, req, resp):
+        """The episode's lanes (one per seed), protocol and block; refused with the reason."""
+        try:
+            v = self.prm.values()
+            grid = TimeGrid(v["Ts"], v["h"], v["horizon"])
+            plant = DiscretePlant.from_tf(transfer_function(v), grid.h)
+            if req.protocol not in topics.PROTOCOLS:
+                raise NCSValueError("protocol", "'single' or 'lanes'", req.protocol)
+            B = int(req.block) or 1
+            most = max_block(plant, grid.m)
+            if B > most:
+                raise NCSValueError("block", f"at most {most} periods per message (the plant's dead time "
+                                             f"{plant.d} ticks, {grid.m} ticks per period)", B)
+            if req.protocol == "single" and (B != 1 or len(req.seeds) > 1):
+                raise NCSValueError("single-lane protocol", "one lane and one period per message",
+                                    f"{len(req.seeds)} lanes, block {B}")
+            self.L, self.B, self.lanes_protocol = max(len(req.seeds), 1), B, req.protocol == "lanes"
+            self.episode = int(req.episode)
+            self.sim = None
+            resp.success, resp.message = True, f"plant: {self.L} lanes, block {B}"
+        except (ValueError, TypeError) as exc:
+            resp.success, resp.message = False, f"plant: {exc}"
+        return resp
 
-    def on_go(self, msg) -> None:
-        if self.sim is not None and wire.uncontrol(msg).get("episode") == self.episode:
-            # say so, every time: the driver repeats go until it hears this (DDS may drop a sample
-            # sent just after discovery); a repeated go does not restart the episode
-            self.ack_pub.publish(wire.control({"node": "plant", "episode": self.episode, "started": True}))
-            if self.started:
-                return
-            self.started = True
-            import time
-            self.t_wall0 = time.monotonic()
-            self._emit(0)
+    def on_reset(self, _req, resp):
+        """Every lane at rest, then the sensor sample of instant 0 (a block from instant 0)."""
+        try:
+            v = self.prm.values()
+            self.grid = g = TimeGrid(v["Ts"], v["h"], v["horizon"])
+            self.ts_ns, self.h_ns = period_ns(g.Ts), round(g.h * 1e9)
+            plant = DiscretePlant.from_tf(transfer_function(v), g.h)
+            self.sim = PlantSimulator(plant, self.L, block=g.m)
+            self.alive = np.ones(self.L, bool)
+            self.bound = float(v["divergence_bound"])
+            size = float(v["disturbance_size"])
+            self.dist = (int(round(v["disturbance_start"] / g.h)), size) if size else None
+            self.period = 0          # the next period to advance
+            self.pending: list = []  # outputs of periods advanced, not yet published
+            self.first_pending = 0
+        except (ValueError, TypeError) as exc:
+            resp.success, resp.message = False, f"plant: {exc}"
+            return resp
+        self._emit(0, output=False)
+        resp.success, resp.message = True, f"plant: {self.L} lanes at rest, sensor sample of instant 0 published"
+        return resp
 
-    def _publish_clock(self, t: float) -> None:
-        from rosgraph_msgs.msg import Clock
-        c = Clock()
-        c.clock.sec = int(t)
-        c.clock.nanosec = int(round((t - int(t)) * 1e9))
-        self.clock_pub.publish(c)
-        self.sent["/clock"] += 1
-
-    def _pace(self, t: float) -> None:
-        """Wall-clock mode: hold instant k until ``t / real_time_factor`` seconds after go; an
-        instant already late is counted as an overrun (reported with ``done``)."""
-        import time
-        due = self.t_wall0 + t / self.rtf
-        now = time.monotonic()
-        if now < due:
-            time.sleep(due - now)
-        elif now - due > 0.5 * self.grid.Ts / self.rtf:
-            self.overruns += 1
-
-    def _sample_at(self, k: int) -> np.ndarray:
-        """The sensor's reading at instant ``k`` (the simulator is there); a lane that leaves the
-        divergence bound is frozen (its episode is scored by when it left)."""
-        g = self.grid
-        if self.rtf > 0:
-            self._pace(k * g.Ts)
+    # ---- the lock-step ------------------------------------------------------------------------
+    def _sample(self, k: int) -> np.ndarray:
+        """The sensor's reading at instant ``k``; a lane that leaves the divergence bound is frozen
+        (its episode is scored by when it left)."""
         y = self.sim.sample()
-        bad = self.alive & ((np.abs(y) > self.bound) | ~np.isfinite(y)) & (k < g.n_samples)
+        bad = self.alive & ((np.abs(y) > self.bound) | ~np.isfinite(y)) & (k < self.grid.n_samples)
         if bad.any():
             self.alive &= ~bad
             self.sim.reset_lanes(bad)
         return y
 
-    def _advance_to(self, k: int) -> tuple[int, list]:
-        """Advance the plant to instant ``k``: (first period advanced, the outputs of each)."""
-        first, Y = self.period, []
+    def _advance_to(self, k: int) -> None:
+        if not self.pending:
+            self.first_pending = self.period
         while self.period < k:
-            Y.append(self.sim.advance_block())
+            self.pending.append(self.sim.advance_block())
             self.period += 1
-        return first, Y
 
-    def _publish_ticks(self, first: int, Y: list) -> None:
-        if Y:
-            self.ticks_pub.publish(wire.encode(first, first * self.grid.Ts, np.concatenate(Y, axis=1),
-                                               ("lanes", "ticks")))
-            self.sent["plant_ticks"] += 1
-
-    def _emit(self, k0: int) -> None:
-        """Sample the block of instants from ``k0`` and publish it (then the ticks advanced for it)."""
-        g = self.grid
-        n = min(self.B, g.n_samples - k0)
-        ys, first, Y = [], self.period, []
+    def _emit(self, k0: int, output: bool) -> None:
+        """Sample the instants of the next block from ``k0`` (after the last period: y[K] alone);
+        with ``output``, first publish the output of every period advanced since the last one."""
+        K = self.grid.n_samples
+        n = min(self.B, K - k0) if k0 < K else 1
+        ys = []
         for k in range(k0, k0 + n):
-            Y += self._advance_to(k)[1]
-            ys.append(self._sample_at(k))
-        self.sensor_pub.publish(wire.encode(k0, k0 * g.Ts, np.stack(ys), ("instants", "lanes")))
-        self.sent["sensor"] += 1
-        self._publish_clock(k0 * g.Ts)
-        self._publish_ticks(first, Y)  # nobody waits for these: after the samples
+            self._advance_to(k)
+            ys.append(self._sample(k))
+        if output:
+            self._publish_output()
+        if self.lanes_protocol:
+            self.sensor_lanes.publish(blocks.encode(k0, self.ts_ns, np.stack(ys)))
+        else:
+            s = self._s
+            time_msg(k0 * self.ts_ns, s.header.stamp)
+            s.origin = s.header.stamp
+            s.value = float(ys[0][0])
+            self.sensor.publish(s)
 
-    def _finish(self) -> None:
+    def _publish_output(self) -> None:
+        Y = np.concatenate(self.pending, axis=1)          # lanes x ticks
+        first = self.first_pending * self.grid.m
+        if self.lanes_protocol:
+            self.output_lanes.publish(blocks.encode(first, self.h_ns, Y.T))
+        else:
+            t = self._t
+            time_msg(first * self.h_ns, t.header.stamp)
+            t.tick = self.grid.h
+            t.values = array.array("d", Y[0].tobytes())
+            self.output.publish(t)
+        self.pending = []
+
+    def _land(self, t0: int, held: np.ndarray) -> None:
+        """The actuator's held input in ticks ``t0 ..`` (lanes x ticks), plus the load disturbance;
+        a frozen lane gets 0. Then the next block's samples (the output of the periods advanced for
+        them first)."""
         g = self.grid
-        K = g.n_samples
-        self._publish_ticks(*self._advance_to(K))
-        y = self._sample_at(K)
-        self._publish_clock(K * g.Ts)
-        self.ticks_pub.publish(wire.encode(K, K * g.Ts, y[:, None], ("lanes", "ticks")))
-        self.sent["plant_ticks"] += 1
-        self.done_pub.publish(wire.control({"episode": self.episode, "node": "plant",
-                                            "messages": dict(self.sent), "overruns": self.overruns}))
-        self.sim = None
+        if self.dist is not None:
+            jd, size = self.dist
+            held = held + np.where(t0 + np.arange(held.shape[1]) >= jd, size, 0.0)
+        self.sim.land(t0, np.where(self.alive[:, None], held, 0.0))
+        self._emit((t0 + held.shape[1]) // g.m, output=True)
 
     @traced
-    def on_commands(self, msg) -> None:
-        if self.sim is None:
+    def on_actuation(self, msg) -> None:
+        if self.sim is None or self.lanes_protocol:
             return
-        k0, _, rows = wire.decode(msg)
         g = self.grid
-        n = min(self.B, g.n_samples - k0)
-        nt = n * g.m  # the block's ticks
-        t0 = k0 * g.m
-        lane, off, val = rows[0].astype(int), np.maximum(rows[2].astype(int) - t0, 0), rows[3]
-        if off.size and off.max() >= nt:
-            raise ValueError(f"ca_delivered of the block from instant {k0}: expected landing ticks below "
-                             f"{t0 + nt}, got {int(rows[2].max())}")
-        # the value each lane holds in each tick of the block: the last command landed by then;
-        # commands arrive in landing order, so of several in one (lane, tick) the last one counts
-        cell = lane * nt + off
-        _, first_from_end = np.unique(cell[::-1], return_index=True)
-        keep = cell.size - 1 - first_from_end
-        landed = np.zeros((self.L, nt), bool)
-        value = np.zeros((self.L, nt))
-        landed[lane[keep], off[keep]] = True
-        value[lane[keep], off[keep]] = val[keep]
-        last = np.maximum.accumulate(np.where(landed, np.arange(nt), -1), axis=1)
-        held = np.where(last >= 0, np.take_along_axis(value, np.maximum(last, 0), axis=1), self.held[:, None])
-        self.held = held[:, -1].copy()
-        applied = held
-        if self.jd >= 0:
-            applied = applied + np.where(t0 + np.arange(nt) >= self.jd, self.dsize, 0.0)
-        self.sim.land(t0, np.where(self.alive[:, None], applied, 0.0))
-        if k0 + n < g.n_samples:
-            self._emit(k0 + n)
-        else:
-            self._finish()
+        if len(msg.values) != g.m:
+            self.get_logger().error(f"actuation: expected {g.m} tick values, got {len(msg.values)}")
+            return
+        k = instant_of(msg.header.stamp, self.ts_ns)
+        self._land(k * g.m, np.frombuffer(msg.values, dtype=np.float64)[None, :])
 
-
-def block_of(ep: dict, plant: DiscretePlant, grid: TimeGrid, rtf: float = 0.0) -> int:
-    """The episode's periods per message, checked against what the plant's dead time allows."""
-    B = ep.get("block", 1)
-    if isinstance(B, bool) or not isinstance(B, int) or B < 1:
-        raise ValueError(f"episode block: expected a whole number of sampling periods >= 1, got {B!r}")
-    if B > max_block(plant, grid.m):
-        raise ValueError(f"episode block: expected at most {max_block(plant, grid.m)} periods per message "
-                         f"(plant dead time {plant.d} ticks of {grid.m} per period), got {B}")
-    if B > 1 and rtf > 0:
-        raise ValueError(f"episode block: wall-clock pacing (real_time_factor {rtf:g}) needs one period "
-                         f"per message, got {B}")
-    return B
+    @traced
+    def on_block(self, msg) -> None:
+        if self.sim is None or not self.lanes_protocol:
+            return
+        first, held, _ = blocks.decode(msg, self.L)
+        self._land(first, held.T)
 
 
 def main(args=None) -> int:
-    return spin_main(PlantNode, args)
+    return spin_main(PlantNode, args, events=True)  # rclpy's EventsExecutor (ncs_ros.rosnode.make_executor)
 
 
 if __name__ == "__main__":

@@ -94,6 +94,31 @@ class TransferFunction:
             B[0] = 1.0
         return StateSpace(A, B, b.copy(), D)
 
+    def scaled(self, gain: float = 1.0, time_constant: float = 1.0, dead_time: float = 1.0) -> "TransferFunction":
+        """The plant with its gain, time constants and dead time scaled (plant uncertainty).
+
+        ``G(s) = R(s) exp(-L s)`` becomes ``gain * R(time_constant * s) * exp(-dead_time * L s)``:
+        every time constant of the rational part is multiplied by ``time_constant`` (its poles and
+        zeros divided by it; ``1/(tau s + 1)`` becomes ``1/(alpha tau s + 1)``, ``1/(s - 1)``
+        becomes ``1/(alpha s - 1)``), the DC gain multiplied by ``gain`` and the transport delay by
+        ``dead_time`` (docs/modelling.md, "Plant uncertainty").
+
+        Parameters
+        ----------
+        gain, time_constant, dead_time : float
+            Positive factors (1 leaves that part unchanged).
+        """
+        k = v.positive("gain factor", gain)
+        a = v.positive("time-constant factor", time_constant)
+        b = v.positive("dead-time factor", dead_time)
+        if k == a == b == 1.0:
+            return self
+        # coefficient of s^i (highest power first) times a^i
+        num = self.num * a ** np.arange(self.num.size - 1, -1, -1.0) * k
+        den = self.den * a ** np.arange(self.den.size - 1, -1, -1.0)
+        tag = ",".join(f"{n}x{f:g}" for n, f in (("K", k), ("T", a), ("L", b)) if f != 1.0)
+        return TransferFunction(num, den, self.delay * b, f"{self.name or 'plant'}[{tag}]")
+
     def freqresp(self, w: np.ndarray) -> np.ndarray:
         s = 1j * np.asarray(w, float)
         return np.polyval(self.num, s) / np.polyval(self.den, s) * np.exp(-self.delay * s)

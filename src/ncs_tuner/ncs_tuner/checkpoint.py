@@ -4,17 +4,18 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from ncs_core.errors import NCSValueError
+from ncs_core.fileio import atomic_write
 
 
 class CheckpointError(NCSValueError):
-    """A checkpoint is corrupt or belongs to another run."""
+    """A checkpoint is corrupt or belongs to another run (the message names the file)."""
+
+    describes = True
 
 
 def config_hash(config: dict) -> str:
@@ -23,16 +24,9 @@ def config_hash(config: dict) -> str:
 
 def save(path: str | Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     """Write ``arrays`` and ``meta`` to ``path`` atomically (temporary file, fsync, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     np.savez(buf, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write(path, buf.getvalue())
 
 
 def load(path: str | Path, expect_hash: str) -> tuple[dict[str, np.ndarray], dict]:
@@ -42,10 +36,12 @@ def load(path: str | Path, expect_hash: str) -> tuple[dict[str, np.ndarray], dic
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         meta = json.loads(bytes(arrays.pop("__meta__")).decode())
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as exc:
-        raise CheckpointError("checkpoint", f"a readable checkpoint written by ncs tune ({path})",
-                              f"a corrupt file ({type(exc).__name__}: {exc})") from None
-    if meta.get("config_hash") != expect_hash:
-        raise CheckpointError("checkpoint", f"one written for this run (config hash {expect_hash})",
-                              f"{path} with config hash {meta.get('config_hash')}")
+    except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes numpy or zipfile raise
+        raise CheckpointError(f"checkpoint {path}", "a readable checkpoint written by ncs tune (delete it, or "
+                              "pass --fresh, to start this run over)",
+                              f"a damaged file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict) or meta.get("config_hash") != expect_hash:
+        got = meta.get("config_hash") if isinstance(meta, dict) else None
+        raise CheckpointError(f"checkpoint {path}", f"one written for this run (config hash {expect_hash}; another "
+                              "run's settings? --fresh starts over)", f"config hash {got}")
     return arrays, meta

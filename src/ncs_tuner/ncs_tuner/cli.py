@@ -1,20 +1,29 @@
-"""``ncs tune`` and ``ncs study paper``: registered into the ``ncs`` command by ncs_engine."""
+"""``ncs tune``, ``ncs study`` and ``ncs sweep``: registered into the ``ncs`` command by ncs_engine."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from ncs_core.errors import NCSUsageError, NCSValueError
+from ncs_core.fileio import OutputLock, command_line, dump_json, save_figure
 from ncs_engine import simulate
-from ncs_engine.cli_common import add_loop_args, loop_from_args
+from ncs_engine.cli_common import add_loop_args, given, loop_from_args, track
 
 from .ga import CROSSOVERS, MUTATION_SCALES, MUTATIONS, RESTART
 from .problem import REEVAL, TuningProblem
-from .tune import ALGORITHMS, REEVAL_SEEDS, SELECT_SEEDS, algorithm_name, progress_printer, tune
+from .tune import (ALGORITHMS, REEVAL_SEEDS, SELECT_SEEDS, algorithm_name, check_budget, make_solver,
+                   progress_printer, tune)
+
+#: What a tuning run stopped by a signal keeps, and how to go on.
+TUNE_RESUME = ("every finished generation is in the checkpoint in --out; re-run the same command to resume "
+               "(--fresh starts over)")
+STUDY_RESUME = ("finished runs are kept in --out/runs and interrupted ones in their checkpoints; re-run the same "
+                "command to resume")
+GA_DESTS = ("ga_crossover", "ga_mutation", "ga_mutation_scale", "ga_restart")
 
 
 def add_ga_args(p) -> None:
@@ -61,17 +70,43 @@ def add_tune_args(p: argparse.ArgumentParser) -> None:
                    help=f"seeds on which the final candidates are compared to choose it (default {SELECT_SEEDS})")
     g.add_argument("--out", default="out/tune", help="folder: result.json, response.png, convergence.png, checkpoint")
     g.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint in --out")
+    track(p)
+    p.set_defaults(resume_hint=TUNE_RESUME)
+
+
+def check_tune_args(a: argparse.Namespace, name: str) -> np.ndarray | None:
+    """Refuse options the chosen algorithm would ignore; the bounds as (d, 2) pairs or None."""
+    if name == "GA" and given(a, "F", "CR"):
+        raise NCSUsageError(given(a, "F", "CR")[0], "no DE option with --algorithm GA (it would be ignored)",
+                            " ".join(given(a, "F", "CR")))
+    if name != "GA" and given(a, *GA_DESTS):
+        raise NCSUsageError(given(a, *GA_DESTS)[0], "--algorithm GA with the GA's options (they would be ignored)",
+                            f"--algorithm {a.algorithm}")
+    if name == "scipy" and given(a, "fresh"):
+        raise NCSUsageError("--fresh", "a checkpointed algorithm (the scipy baseline keeps no checkpoint)",
+                            "--algorithm scipy")
+    if a.bounds is None:
+        return None
+    if len(a.bounds) % 2:
+        raise NCSValueError("--bounds", "low/high pairs (an even count of numbers)", f"{len(a.bounds)} numbers")
+    return np.array(a.bounds).reshape(-1, 2)
 
 
 def cmd_tune(a: argparse.Namespace) -> int:
     loop = loop_from_args(a)
     name = algorithm_name(a.algorithm)
-    bounds = None
-    if a.bounds is not None:
-        if len(a.bounds) % 2:
-            raise SystemExit(f"ncs tune: --bounds takes low/high pairs, got {len(a.bounds)} numbers")
-        bounds = np.array(a.bounds).reshape(-1, 2)
+    bounds = check_tune_args(a, name)
     problem = TuningProblem(loop, a.controller, bounds=bounds, repeats=a.repeats, crn=not a.no_crn, seed=a.seed)
+    check_budget(problem, pop_size=a.population, generations=a.generations, reeval_seeds=a.reeval_seeds,
+                 select_seeds=a.select_seeds, seed=a.seed, plot_seeds=min(a.reeval_seeds, 100))
+    if name != "scipy":  # the solver's own settings (population, F, CR, GA operators), checked now
+        make_solver(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR, seed=a.seed,
+                    **(ga_options(a) if name == "GA" else {}))
+    with OutputLock(a.out, command_line()):
+        return _tune(a, loop, name, problem)
+
+
+def _tune(a: argparse.Namespace, loop, name: str, problem: TuningProblem) -> int:
     out = Path(a.out)
     ck = out / "checkpoint.ckpt"
     if a.fresh and ck.exists():
@@ -94,11 +129,8 @@ def cmd_tune(a: argparse.Namespace) -> int:
     print(f"J re-evaluated on {a.reeval_seeds} fresh seeds: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}]")
     print(f"J in search (lowest noisy value seen, biased low): {rep.result.fun:.4f}")
     print(f"{rep.result.nfev} evaluations, {rep.result.episodes} episodes, {wall:.1f} s")
-    out.mkdir(parents=True, exist_ok=True)
     d = {"loop": loop.to_dict(), "problem": problem.describe(), "wall_s": wall, **rep.to_dict()}
-    tmp = out / "result.json.tmp"
-    tmp.write_text(json.dumps(d, indent=1))
-    tmp.replace(out / "result.json")
+    bad = dump_json(out / "result.json", d)
     from ncs_engine.plot import plot_batches
     b = simulate(loop, problem.params(rep.x), problem.seeds(REEVAL, 0, min(a.reeval_seeds, 100)), record=True)
     plot_batches([b], [f"{name} {a.controller.upper()}"], out / "response.png",
@@ -106,6 +138,9 @@ def cmd_tune(a: argparse.Namespace) -> int:
                  caption="params " + ", ".join(f"{n}={x:.4g}" for n, x in zip(names, rep.x)))
     _plot_history(rep.result.history, out / "convergence.png", name)
     print(f"wrote {out / 'result.json'}, {out / 'response.png'}, {out / 'convergence.png'}")
+    if bad:
+        from ncs_engine.cli import report_non_finite
+        report_non_finite(out / "result.json", bad)
     return 0
 
 
@@ -121,16 +156,47 @@ def _plot_history(history, path: Path, label: str) -> None:
     ax.set_ylabel("in-search mean J")
     ax.legend()
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        save_figure(fig, path, dpi=100)
+    finally:
+        plt.close(fig)
+
+
+#: ``ncs study`` options and the modes that use them (any other mode would ignore them).
+STUDY_OPTION_MODES = {"only": ("paper", "spread"), "jobs": ("paper", "spread"), "seed": ("paper",),
+                      "seeds": ("spread",), "scheduler": ("paper", "spread"), "study": ("figures",),
+                      **{d: ("paper", "spread") for d in GA_DESTS}}
+
+
+def check_study_args(a: argparse.Namespace) -> None:
+    """Refuse ``ncs study`` options the chosen mode would ignore."""
+    for dest, modes in STUDY_OPTION_MODES.items():
+        if a.which not in modes and given(a, dest):
+            opt = given(a, dest)[0]
+            raise NCSUsageError(opt, f"ncs study {' or '.join(modes)} with it (ncs study {a.which} ignores it)",
+                                f"ncs study {a.which} {opt}")
+    if a.which == "spread" and not a.only:
+        raise NCSUsageError("--only", "the runs to repeat (e.g. --only t3_ga t4_ga) with ncs study spread", "none")
+    if a.only:  # before the output folder is touched
+        from .study import load_tables, paper_runs
+        keys = [r.key for r in paper_runs(load_tables())]
+        unmatched = [o for o in a.only if not any(o in k for k in keys)]
+        if unmatched:  # each part must select a run (one that selects none would be ignored)
+            raise NCSValueError("--only", "a part of a run key (e.g. 't3_ga'; keys: " + ", ".join(keys) + ")",
+                                unmatched)
 
 
 def cmd_study(a: argparse.Namespace) -> int:
+    check_study_args(a)
+    out = a.out if a.out != "out/study" or a.which == "paper" else f"out/{a.which}"
+    with OutputLock(out, command_line()):
+        return _study(a, out)
+
+
+def _study(a: argparse.Namespace, out: str) -> int:
     if a.which == "figures":
         from .figures import run_figures
-        res = run_figures(a.out if a.out != "out/study" else "out/figures", quick=a.quick, study_dir=a.study)
+        res = run_figures(out, quick=a.quick, study_dir=a.study)
         print(f"figures ({res['wall_s']:.1f} s):")
         for p_ in res["pngs"]:
             print(f"  {p_}")
@@ -140,10 +206,7 @@ def cmd_study(a: argparse.Namespace) -> int:
     ga = ga_options(a)
     if a.which == "spread":
         from .study import seed_spread
-        if not a.only:
-            raise SystemExit("ncs study spread: give the runs with --only (e.g. --only t3_ga t4_ga)")
-        res = seed_spread(a.out if a.out != "out/study" else "out/spread", a.only, seeds=a.seeds, quick=a.quick,
-                          jobs=a.jobs, ga=ga)
+        res = seed_spread(out, a.only, seeds=a.seeds, quick=a.quick, jobs=a.jobs, ga=ga, scheduler=a.scheduler)
         for r in res["rows"]:
             w = "" if r["within"] is None else f"  within tolerance: {r['within']} of {len(r['J_reeval'])}"
             print(f"{r['key']}: J re-evaluated " + ", ".join(f"{j:.4g}" for j in r["J_reeval"]) + w)
@@ -151,15 +214,80 @@ def cmd_study(a: argparse.Namespace) -> int:
         return 0
     from .study import run_study
     t0 = time.perf_counter()
-    res = run_study(a.out, quick=a.quick, seed=a.seed, only=a.only, jobs=a.jobs, ga=ga)
+    res = run_study(out, quick=a.quick, seed=a.seed, only=a.only, jobs=a.jobs, ga=ga, scheduler=a.scheduler)
     print(f"\nstudy finished in {time.perf_counter() - t0:.1f} s ({res['jobs']} runs at once): "
-          f"{a.out}/report.md, results.csv, claims.json")
+          f"{out}/report.md, results.csv, claims.json")
     for c in res["claims"]:
         print(f"- [{c['verdict']}] {c['claim']} ({c['where']}): {c['measured']}")
     return 0
 
 
+def add_scheduler_arg(p) -> None:
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the Dask cluster whose scheduler is at ADDRESS (e.g. tcp://127.0.0.1:8786; "
+                        "docs/campaigns.md) instead of the local cores; the numbers are the same")
+
+
+def add_sweep_args(p: argparse.ArgumentParser) -> None:
+    from .sweep import ALIASES, AXES
+    add_loop_args(p)
+    g = p.add_argument_group("controllers (one or several; every one runs in every cell)")
+    g.add_argument("--params", dest="sweep_params", type=float, nargs="+", action="append", metavar="X",
+                   help="Kp Ki Kd (PID) or Kp Ki Kd lambda mu (FOPID); repeat for several controllers")
+    g.add_argument("--from", dest="sources", nargs="+", action="append", metavar="PATH",
+                   help="a result.json of ncs tune, a study run (runs/KEY.json), or a study folder with --rows")
+    g.add_argument("--rows", nargs="+", metavar="KEY", help="run keys of the study folder in --from (e.g. "
+                   "t2_de-rand-1 t3_de-rand-1: the study's P1 PID and FOPID)")
+    g.add_argument("--labels", nargs="+", metavar="NAME", help="names of the controllers, in order")
+    g = p.add_argument_group("grid")
+    names = ", ".join(f"{n} ({AXES[n][1]})" for n in AXES)
+    g.add_argument("--axis", dest="axes", action="append", default=[], metavar="NAME=LO:HI:N|V1,V2,...",
+                   help="an axis of the grid: N values from LO to HI, or a list; the first two are the "
+                        "heatmap's x and y, further ones facets. Names: " + names + "; aliases "
+                        + ", ".join(f"{k}={v}" for k, v in ALIASES.items()))
+    g.add_argument("--seeds", type=int, default=200, help="episodes per controller and cell (default 200)")
+    g.add_argument("--seed", type=int, default=0, help="base seed mixed into every cell's seeds (default 0)")
+    g.add_argument("--threshold", type=float, default=0.5,
+                   help="diverged fraction that marks the stability boundary (default 0.5)")
+    g.add_argument("--out", default="out/sweep", help="folder: cells/, cells.csv, cells.json, heatmaps, report.md")
+    g.add_argument("--fresh", action="store_true", help="recompute cells already stored in --out")
+    g.add_argument("--jobs", type=int, default=None, help="local worker processes (default: one per core)")
+    add_scheduler_arg(g)
+
+
+def cmd_sweep(a: argparse.Namespace) -> int:
+    from ncs_core.errors import NCSValueError
+    from .sweep import Controller, controllers_from, params_label, parse_axis, sweep
+    axes = [parse_axis(t) for t in a.axes]
+    ctrls = []
+    for ps in a.sweep_params or []:
+        if len(ps) not in (3, 5):
+            raise NCSValueError("--params", "3 (Kp Ki Kd) or 5 (Kp Ki Kd lambda mu) numbers", f"{len(ps)} numbers")
+        ctrls.append(Controller(params_label(ps), tuple(ps)))
+    if a.rows and not a.sources:
+        raise NCSValueError("--rows", "a study folder given with --from", "no --from")
+    for group in a.sources or []:
+        for src in group:
+            ctrls += controllers_from(src, a.rows)
+    if a.labels:
+        if len(a.labels) != len(ctrls):
+            raise NCSValueError("--labels", f"one per controller ({len(ctrls)})", f"{len(a.labels)} labels")
+        ctrls = [Controller(lab, c.params, c.source, c.plant) for lab, c in zip(a.labels, ctrls)]
+    res = sweep(loop_from_args(a), ctrls, axes, seeds=a.seeds, base_seed=a.seed, out=a.out, threshold=a.threshold,
+                jobs=a.jobs, scheduler=a.scheduler, fresh=a.fresh)
+    st = res.stats
+    rate = st["cells_per_s"]
+    print(f"{st['cells']} cells ({st['computed']} computed, {st['reused']} reused) in {st['wall_s']:.1f} s"
+          + (f", {rate:.1f} cells/s ({rate * st['episodes'] / max(st['computed'], 1):,.0f} episodes/s) at the "
+             f"steady pace" if rate else ""))
+    print("wrote " + ", ".join(str(p) for p in res.files.values()))
+    return 0
+
+
 def register(sub) -> None:
+    p = sub.add_parser("sweep", help="robustness map: controllers over a grid of network and plant conditions")
+    add_sweep_args(p)
+    p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("tune", help="tune a PID/FOPID by GA or DE on the noisy networked cost")
     add_tune_args(p)
     p.set_defaults(func=cmd_tune)
@@ -174,6 +302,8 @@ def register(sub) -> None:
     p.add_argument("--jobs", type=int, default=None,
                    help="runs at once, each in its own process with one engine thread (default: one per core)")
     p.add_argument("--seeds", type=int, default=5, help="spread: run seeds 0..N-1 (default 5)")
+    add_scheduler_arg(p)
     add_ga_args(p)
     p.add_argument("--study", help="figures: use the re-tuned gains of this study folder instead of the paper's")
-    p.set_defaults(func=cmd_study)
+    track(p)
+    p.set_defaults(func=cmd_study, resume_hint=STUDY_RESUME)

@@ -8,7 +8,6 @@ Every figure shows the spread over seeds (5-95 % band and median), never one luc
 """
 from __future__ import annotations
 
-import json
 import time
 import warnings
 from dataclasses import dataclass
@@ -16,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ncs_core.errors import NCSValueError
+from ncs_core.fileio import atomic_write, dump_json, load_json, save_figure
 from ncs_engine import Disturbance, LoopSpec, simulate
 from ncs_netem import ChannelSpec, NetworkSpec
 from ncs_netem import delay as dl
@@ -44,17 +45,15 @@ def _mpl():
 
 
 def _save(fig, path: Path) -> Path:
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    _mpl().close(fig)
-    tmp.replace(path)
+    try:
+        save_figure(fig, path, dpi=100)
+    finally:
+        _mpl().close(fig)
     return path
 
 
 def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, default=float))
-    tmp.replace(path)
+    dump_json(path, obj, indent=None)
 
 
 def _band(ax, t, Y, label, color=None):
@@ -337,12 +336,13 @@ def _study_gains(study_dir: Path | None) -> dict | None:
         return None
     runs = Path(study_dir) / "runs"
     if not runs.exists():
-        raise FileNotFoundError(f"--study {study_dir}: no runs/ folder (run 'ncs study paper --out {study_dir}')")
+        raise NCSValueError("--study", f"a study folder with runs/ (made by 'ncs study paper --out {study_dir}')",
+                            f"{study_dir}: no runs/ folder")
     m = {}
     mapping = {"t1_no_network": ("table1_P1_PID_GA", "without_network", None),
                "t1_static_delay": ("table1_P1_PID_GA", "static_delay", None)}
     for f in runs.glob("*.json"):
-        r = json.loads(f.read_text())
+        r = load_json(f, "a run record written by ncs study")
         t = {"Table 2": "table2_P1_PID", "Table 3": "table3_P1_FOPID", "Table 4": "table4_P2_FOPID"}.get(r["table"])
         if r["key"] in mapping:
             m[mapping[r["key"]]] = r["x"]
@@ -427,7 +427,7 @@ def run_figures(out: str | Path, quick: bool = False, study_dir: str | Path | No
     pngs = [F.fig5(), F.fig6(), F.fig7_13(), F.fig9_11(), *F.fig14_17(), F.fig18()]
     study_claims = None
     if study_dir and (Path(study_dir) / "claims.json").exists():
-        study_claims = json.loads((Path(study_dir) / "claims.json").read_text())
+        study_claims = load_json(Path(study_dir) / "claims.json", "the claims written by ncs study")
     claims = claims_report(F.results, tables, study_claims)
     for name, d in F.results.items():
         _write_json(out / f"{name}.json", d)
@@ -438,7 +438,5 @@ def run_figures(out: str | Path, quick: bool = False, study_dir: str | Path | No
              "| claim | measured | verdict |", "|---|---|---|"]
     lines += [f"| {c['claim']} | {c['measured']} | {c['verdict']} |" for c in claims]
     lines += ["", *[f"![{p.stem}]({p.name})" for p in pngs], ""]
-    tmp = out / "claims.md.tmp"
-    tmp.write_text("\n".join(lines))
-    tmp.replace(out / "claims.md")
+    atomic_write(out / "claims.md", "\n".join(lines))
     return {"pngs": [str(p) for p in pngs], "claims": claims, "results": F.results, "wall_s": time.perf_counter() - t0}

@@ -8,11 +8,9 @@ run resumes at its last completed generation.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 
@@ -46,22 +44,30 @@ class DistributedProblem(TuningProblem):
         return self._run(np.repeat(self.params(X), n_seeds, axis=0), s, name).reshape(X.shape[0], n_seeds)
 
 
+def _specs():
+    from ncs_ros.params import Param
+    return (
+        Param("params_file", "", "the testbed's ROS 2 parameter file (the loop to tune on)"),
+        Param("controller", "fopid", "controller family", choices=("pid", "fopid")),
+        Param("algorithm", "DE/rand/1", "optimiser (ncs tune --help lists them)"),
+        Param("generations", 200, "generations", 1, 10**6, integer=True),
+        Param("population", 20, "members per generation", 2, 10**5, integer=True),
+        Param("repeats", 5, "episodes (seeds) per evaluation", 1, 10**5, integer=True),
+        Param("seed", 0, "run seed", 0, 2**62, integer=True),
+        Param("reeval_seeds", 20, "fresh seeds for the final re-evaluation", 1, 10**6, integer=True),
+        Param("out_dir", "out/ros_tune", "checkpoint and result folder"),
+        Param("block", 0, "sampling periods per message; 0 = as many as the plant's dead time allows",
+              0, 10**6, integer=True),
+        Param("bounds", [0.0], "low/high pairs for Kp Ki Kd [lambda mu]; [0.0] = the defaults", -1e12, 1e12),
+    )
+
+
 class TunerNode(Node):
     def __init__(self):
         super().__init__("tuner")
-        d = self.declare_parameter
-        d("params_file", "")
-        d("controller", "fopid")
-        d("algorithm", "DE/rand/1")
-        d("generations", 200)
-        d("population", 20)
-        d("repeats", 5)
-        d("seed", 0)
-        d("reeval_seeds", 20)
-        d("out_dir", "out/ros_tune")
-        d("block", 0, ParameterDescriptor(description="sampling periods per message; 0 = as many as the plant's "
-                                                        "dead time allows"))
-        d("bounds", [0.0], ParameterDescriptor(description="low/high pairs for Kp Ki Kd [lambda mu]; [0.0] = defaults"))
+        from ncs_ros.params import Parameters
+        self._running = False
+        self.prm = Parameters(self, _specs(), busy=lambda: "the tuning run is going" if self._running else None)
         from ncs_bringup.driver import Driver
         self.driver = Driver(self, self.get_namespace())
 
@@ -76,14 +82,14 @@ class TunerNode(Node):
         prob.driver = self.driver
         prob.block = int(p("block")) or "auto"
         self.driver.wait_ready(60.0)
+        self._running = True
         out = Path(p("out_dir"))
         out.mkdir(parents=True, exist_ok=True)
         rep = tune(prob, p("algorithm"), pop_size=p("population"), generations=p("generations"), seed=p("seed"),
                    checkpoint=out / "checkpoint.ckpt", reeval_seeds=p("reeval_seeds"),
                    callback=progress_printer(every=1))
-        tmp = out / "result.json.tmp"
-        tmp.write_text(json.dumps({"runtime": "ros2", **rep.to_dict()}, indent=1))
-        tmp.replace(out / "result.json")
+        from ncs_core.fileio import dump_json
+        dump_json(out / "result.json", {"runtime": "ros2", **rep.to_dict()})  # atomic, fsync'd, strict JSON
         mu, lo, hi = rep.J()
         print(f"tuner: best {rep.x.tolist()}  J {mu:.4f} [{lo:.4f}, {hi:.4f}]", flush=True)
 

@@ -8,23 +8,22 @@ from __future__ import annotations
 
 import csv
 import io
-import json
-import multiprocessing
-import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from ncs_core.errors import NCSFileError, NCSValueError
+from ncs_core.fileio import atomic_write, dump_json, load_json, save_figure
 from ncs_core.validate import integer as _integer
 from ncs_engine import LoopSpec, simulate
 from ncs_netem import NetworkSpec
 from ncs_plant import TransferFunction
 
+from .cluster import Progress, default_jobs, run_tasks
 from .ga import CROSSOVERS, MUTATIONS, RESTART, resolve_mutation_scale
 from .problem import LUMPED_CHECK, REEVAL, TuningProblem
 from .tune import REEVAL_SEEDS, SELECT_SEEDS, TuneReport, progress_printer, tune
@@ -105,19 +104,20 @@ def paper_runs(tables: dict) -> list[Run]:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    atomic_write(path, text)
+
+
+def _write_record(path: Path, rec: dict) -> None:
+    """A run's record as strict JSON (a NaN is written as null and restored on reading)."""
+    dump_json(path, rec)
 
 
 def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = True) -> dict:
     """Run one tuning (or load its finished result) and return its record."""
     path = out / "runs" / f"{run.key}.json"
-    if path.exists():
-        rec = json.loads(path.read_text())
-        if rec.get("budget") == budget.__dict__ and rec.get("seed") == seed:
-            return rec
+    rec = _finished(run, budget, out, seed)
+    if rec is not None:
+        return rec
     problem = TuningProblem(run.loop(), run.controller, repeats=budget.repeats, seed=seed)
     if verbose:
         print(f"[{run.table}] {run.algorithm} ({run.controller.upper()}, {run.plant}"
@@ -142,39 +142,32 @@ def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = 
     if run.paper:  # the paper's own gains on the same fresh seeds: like-for-like with J_reeval
         Jp = problem.reevaluate(np.array(run.paper["gains"])[None, :], budget.reeval_seeds)[0]
         rec["paper_gains_J_reeval"] = float(Jp.mean())
-    _atomic_write(path, json.dumps(rec, indent=1))
+    _write_record(path, rec)
     return rec
 
 
-def default_jobs() -> int:
-    """Runs at once: one per core (each run's episodes then use one thread)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+def _finished(run: Run, budget: Budget, out: Path, seed: int) -> dict | None:
+    """The stored record of a run that finished with this budget and seed, or None."""
+    path = out / "runs" / f"{run.key}.json"
+    if path.exists():
+        try:
+            rec = load_json(path, "a run record written by ncs study")
+            if not isinstance(rec, dict):
+                raise NCSFileError(str(path), "a run record written by ncs study", f"JSON of type {type(rec).__name__}")
+        except NCSFileError as exc:  # a damaged record can be recomputed: say so, and do it
+            print(f"ncs study: {exc}; recomputing run {run.key}", file=sys.stderr, flush=True)
+            return None
+        if rec.get("budget") == budget.__dict__ and rec.get("seed") == seed:
+            return rec
+    return None
 
 
-def _worker_init(parent: int) -> None:
-    import numba
-    numba.set_num_threads(1)
-    _die_with_parent(parent)
-
-
-def _die_with_parent(parent: int) -> None:
-    """On Linux, ask the kernel to send this worker SIGTERM when the study process dies, so that a
-    study killed with SIGTERM or SIGKILL leaves no orphaned run behind (a worker's finished
-    records are written atomically, so a resumed study reuses them and redoes the rest)."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-    import signal
-    PR_SET_PDEATHSIG = 1
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-    except (OSError, AttributeError):  # no prctl: the worker then ends when it next hears the pool
-        return
-    if os.getppid() != parent:  # the study died before the request was made
-        os.kill(os.getpid(), signal.SIGTERM)
+def execute_detached(run: Run, budget: Budget, seed: int = 0) -> dict:
+    """:func:`execute` on a cluster worker: checkpoints in a temporary folder of the worker (a lost
+    worker's run starts again elsewhere), the record returned to the client, which stores it."""
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="ncs-run-") as d:
+        return execute(run, budget, Path(d), seed, verbose=False)
 
 
 def _cost_estimate(run: Run) -> float:
@@ -188,29 +181,43 @@ def _cost_estimate(run: Run) -> float:
     return (1.0 if small else 2.0) * (1.4 if run.controller == "fopid" else 1.0)
 
 
-def _execute_all(tasks: list[tuple], jobs: int) -> list[dict]:
+def _execute_all(tasks: list[tuple], jobs: int, scheduler: str | None = None) -> list[dict]:
     """:func:`execute` of every ``(run, budget, out, seed, verbose)``, ``jobs`` at once in
-    worker processes, longest first (so that no long run starts last and leaves a core idle);
-    the records keep the tasks' order."""
-    if jobs <= 1:
-        return [execute(*t) for t in tasks]
-    # spawn, not fork: numba's threading layer is not fork-safe
-    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init, initargs=(os.getpid(),)) as pool:
-        order = sorted(range(len(tasks)), key=lambda i: -_cost_estimate(tasks[i][0]))
-        futures = {i: pool.submit(execute, *tasks[i]) for i in order}
-        return [futures[i].result() for i in range(len(tasks))]
+    worker processes (or on the Dask cluster at ``scheduler``), longest first (so that no long run
+    starts last and leaves a core idle); the records keep the tasks' order."""
+    order = sorted(range(len(tasks)), key=lambda i: -_cost_estimate(tasks[i][0]))
+    if scheduler is None:
+        if jobs <= 1:
+            return [execute(*t) for t in tasks]
+        return run_tasks(execute, tasks, jobs=jobs, order=order)
+    # on a cluster the client loads finished runs and stores each new record as it arrives
+    records: list = [_finished(t[0], t[1], t[2], t[3]) for t in tasks]
+    todo = [i for i, r in enumerate(records) if r is None]
+    verbose = any(t[4] for t in tasks)
+    prog = Progress("study", len(tasks), reused=len(tasks) - len(todo), unit="runs") if verbose else None
+
+    def store(j: int, rec: dict) -> None:
+        i = todo[j]
+        records[i] = rec
+        run, _, out, _, _ = tasks[i]
+        _write_record(out / "runs" / f"{run.key}.json", rec)
+
+    rank = {i: r for r, i in enumerate(order)}
+    run_tasks(execute_detached, [tasks[i][:2] + (tasks[i][3],) for i in todo], scheduler=scheduler,
+              order=sorted(range(len(todo)), key=lambda j: rank[todo[j]]), on_result=store, progress=prog)
+    return records
 
 
 def run_study(out: str | Path, quick: bool = False, seed: int = 0, tables: dict | None = None,
               verbose: bool = True, only: list[str] | None = None, budget: Budget | None = None,
-              jobs: int | None = None, ga: dict | None = None) -> dict:
+              jobs: int | None = None, ga: dict | None = None, scheduler: str | None = None) -> dict:
     """Run every tuning of the paper's Tables 1-5 (or those whose key contains one of ``only``).
 
     ``jobs`` runs go at once, each in its own process with one engine thread (default: one per
     core). The runs are independent and each is deterministic, so the results do not depend on
     ``jobs``; a run whose result file exists is loaded, an interrupted one resumes from its
-    checkpoint.
+    checkpoint. ``scheduler``: the runs go to that Dask cluster instead (:mod:`ncs_tuner.cluster`),
+    with the same records; the client stores each as it arrives.
     """
     out = Path(out)
     tables = tables if tables is not None else load_tables()
@@ -218,9 +225,12 @@ def run_study(out: str | Path, quick: bool = False, seed: int = 0, tables: dict 
     runs = paper_runs(tables)
     if only:
         runs = [r for r in runs if any(o in r.key for o in only)]
+        if not runs:
+            raise NCSValueError("--only", "a part of a run key (e.g. 't3_ga'; keys: "
+                                + ", ".join(r.key for r in paper_runs(tables)) + ")", list(only))
     jobs = min(len(runs), default_jobs() if jobs is None else _integer("jobs", jobs, lo=1))
     t0 = time.perf_counter()
-    records = _execute_all([(r, budget, out, seed, verbose) for r in runs], jobs)
+    records = _execute_all([(r, budget, out, seed, verbose) for r in runs], jobs, scheduler)
     wall = time.perf_counter() - t0
     claims = check_claims(records, budget)
     write_report(out, records, claims, budget, wall)
@@ -229,7 +239,7 @@ def run_study(out: str | Path, quick: bool = False, seed: int = 0, tables: dict 
 
 def seed_spread(out: str | Path, only: list[str], seeds: int = 5, quick: bool = False, jobs: int | None = None,
                 tables: dict | None = None, verbose: bool = False, budget: Budget | None = None,
-                ga: dict | None = None) -> dict:
+                ga: dict | None = None, scheduler: str | None = None) -> dict:
     """The selected runs repeated with ``seeds`` run seeds (0, 1, ...): how much of a row is luck.
 
     A run seed fixes the optimiser's generator and every episode seed of the search and the
@@ -242,12 +252,12 @@ def seed_spread(out: str | Path, only: list[str], seeds: int = 5, quick: bool = 
     seeds = _integer("seeds", seeds, lo=1)
     runs = [r for r in paper_runs(tables) if any(o in r.key for o in only)]
     if not runs:
-        from ncs_core.errors import NCSValueError
-        raise NCSValueError("runs", "a part of a run key (e.g. 't3_ga')", only)
+        raise NCSValueError("--only", "a part of a run key (e.g. 't3_ga'; keys: "
+                            + ", ".join(r.key for r in paper_runs(tables)) + ")", list(only))
     jobs = min(len(runs) * seeds, default_jobs() if jobs is None else _integer("jobs", jobs, lo=1))
     tasks = [(r, budget, out / f"seed_{k}", k, verbose) for r in runs for k in range(seeds)]
     t0 = time.perf_counter()
-    records = _execute_all(tasks, jobs)
+    records = _execute_all(tasks, jobs, scheduler)
     wall = time.perf_counter() - t0
     rows = []
     lines = ["# Seed spread", "", f"Each run repeated with run seeds 0-{seeds - 1} (seed 0 is the study's run); "
@@ -270,18 +280,24 @@ def seed_spread(out: str | Path, only: list[str], seeds: int = 5, quick: bool = 
                      f"{float(np.median(J)):.4g} |")
     out.mkdir(parents=True, exist_ok=True)
     _atomic_write(out / "spread.md", "\n".join(lines) + "\n")
-    _atomic_write(out / "spread.json", json.dumps({"rows": rows, "wall_s": wall, "budget": budget.__dict__}, indent=1))
+    dump_json(out / "spread.json", {"rows": rows, "wall_s": wall, "budget": budget.__dict__})
     return {"rows": rows, "wall_s": wall, "jobs": jobs}
 
 
-def load_tables() -> dict:
-    """The paper's numbers (``docs/paper_tables.yaml``, a copy of shared/seed/paper_tables.yaml)."""
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        p = parent / "docs" / "paper_tables.yaml"
-        if p.exists():
-            return yaml.safe_load(p.read_text())
-    raise FileNotFoundError("docs/paper_tables.yaml not found above " + str(here))
+def load_tables(path: str | Path | None = None) -> dict:
+    """The paper's numbers.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path, optional
+        A tables file (the layout of ``docs/paper_tables.yaml``, a copy of
+        shared/seed/paper_tables.yaml). Default: the copy installed with ncs_tuner,
+        ``share/ncs_tuner/paper_tables.yaml``, found through the ament index.
+    """
+    if path is None:
+        from ncs_core.share import package_file
+        path = package_file("ncs_tuner", "paper_tables.yaml")
+    return yaml.safe_load(Path(path).read_text())
 
 
 # ----------------------------------------------------------------------------------------------
@@ -435,7 +451,7 @@ def write_report(out: Path, records: list[dict], claims: list[dict], budget: Bud
                 "J_reeval", "J_reeval_ci_lo", "J_reeval_ci_hi", "params", "nfev", "episodes", "wall_s"])
     w.writerows(rows_csv)
     _atomic_write(out / "results.csv", buf.getvalue())
-    _atomic_write(out / "claims.json", json.dumps(claims, indent=1))
+    dump_json(out / "claims.json", claims)
 
 
 def plot_convergence(out: Path, table: str, rs: list[dict]) -> Path | None:
@@ -458,8 +474,8 @@ def plot_convergence(out: Path, table: str, rs: list[dict]) -> Path | None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     path = out / f"convergence_{table.lower().replace(' ', '_').replace('(', '').replace(')', '')}.png"
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        save_figure(fig, path, dpi=100)
+    finally:
+        plt.close(fig)
     return path

@@ -132,6 +132,36 @@ def make_solver(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_siz
     return DESolver(problem, name, F=F, CR=CR, **common)
 
 
+def check_budget(problem: TuningProblem, *, pop_size: int = 20, generations: int = 200,
+                 reeval_seeds: int = REEVAL_SEEDS, select_seeds: int = SELECT_SEEDS, runners_up: int = 4,
+                 seed: int = 0, plot_seeds: int = 0) -> dict:
+    """Check a tuning run's settings and its whole budget against the stated limits
+    (:mod:`ncs_core.limits`) before anything is run; returns the estimate.
+
+    The episodes: ``(generations + 1) * pop_size * repeats`` in the search, up to ``pop_size + 1``
+    candidates on ``select_seeds``, ``runners_up + 1`` on ``reeval_seeds`` (and ``plot_seeds``
+    recorded for a plot); the largest of these batches is held in memory at once.
+    """
+    from ncs_engine.engine import check_resources
+    if not isinstance(problem, TuningProblem):
+        raise v.NCSTypeError("problem", "a TuningProblem", problem)
+    pop_size = v.integer("population", pop_size, lo=1)
+    generations = v.integer("generations", generations, lo=1)
+    reeval_seeds = v.integer("reeval seeds", reeval_seeds, lo=2)
+    select_seeds = v.integer("selection seeds", select_seeds, lo=2)
+    v.integer("seed", seed, lo=0, hi=2**63 - 1)
+    R = problem.repeats
+    batches = {"search": pop_size * R, "selection": (pop_size + 1) * select_seeds,
+               "report": (runners_up + 1) * reeval_seeds}
+    episodes = (generations + 1) * batches["search"] + batches["selection"] + batches["report"] + plot_seeds
+    what = max(batches, key=batches.get)
+    check_resources(problem.loop, batches[what], what=f"tuning's {what} batch")
+    check_resources(problem.loop, 1, what="tuning", episodes=episodes)
+    if plot_seeds:
+        check_resources(problem.loop, plot_seeds, record=True, what="the response plot")
+    return {"episodes": episodes, "batches": batches}
+
+
 def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int = 20, generations: int = 200,
          F: float = 0.85, CR: float = 0.5, seed: int = 0, callback=None, checkpoint: str | Path | None = None,
          reeval_seeds: int = REEVAL_SEEDS, select_seeds: int = SELECT_SEEDS, runners_up: int = 4, **kw) -> TuneReport:
@@ -163,7 +193,8 @@ def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int 
     figure reported is that controller's mean J on ``reeval_seeds`` further seeds, used by
     neither the search nor the choice, so it is not biased low by either.
     """
-    v.integer("reeval seeds", reeval_seeds, lo=2)
+    check_budget(problem, pop_size=pop_size, generations=generations, reeval_seeds=reeval_seeds,
+                 select_seeds=select_seeds, runners_up=runners_up, seed=seed)
     select_seeds = v.integer("selection seeds", select_seeds, lo=2)
     name = algorithm_name(algorithm)
     if name == "scipy":

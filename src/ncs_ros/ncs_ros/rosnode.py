@@ -1,13 +1,12 @@
-"""Shared plumbing of the testbed's rclpy nodes (imported only by node modules).
+"""Shared plumbing of the testbed's rclpy nodes: QoS, the executor, and a ``main`` wrapper with
+clean shutdown (moved here from ``ncs_core``, unchanged in behaviour).
 
-A node of the testbed is a thin shell: it declares its parameters, builds the model objects of
-its package when an episode starts, and moves messages. This module holds what they share: QoS,
-topic names, the readiness handshake (a node acknowledges an episode only once every one of its
-publishers is matched to the subscribers it needs), and a ``main`` wrapper with clean shutdown.
+QoS (docs/ros2.md): every data topic is reliable and volatile. Subscriptions of the lock-step keep
+the last :data:`DATA_DEPTH` samples; the publishers of recorded topics and the recorder's
+subscriptions keep all (:func:`recorded_qos`), so a recorder that lags never loses a sample.
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 import sys
@@ -15,12 +14,7 @@ import threading
 from pathlib import Path
 from typing import Callable
 
-from . import wire
-
-TOPICS = ("sensor", "sc_delivered", "command", "ca_delivered", "plant_ticks")
-CONTROL = ("episode", "ack", "go", "done", "recorded")
 DATA_DEPTH = 64
-
 
 def traced(fn):
     """With ``NCS_TRACE=<folder>`` in the environment, log every call's wall-clock entry and exit
@@ -86,54 +80,17 @@ def recorded_qos():
     return qos(keep_all=True)
 
 
-class Handshake:
-    """Acknowledge an episode once the node's publishers have their subscribers.
-
-    ``needs`` maps a publisher to the number of subscriptions it must see. Polled on a wall-clock
-    (steady) timer, since simulated time does not run between episodes; the timer runs only while
-    an acknowledgement is pending (a 100 Hz timer left running costs every node an executor cycle
-    every 10 ms of the episode).
-    """
-
-    def __init__(self, node, needs: dict, ack_pub):
-        from rclpy.clock import Clock, ClockType
-        self.node, self.needs, self.ack_pub = node, needs, ack_pub
-        self.pending: dict | None = None
-        self.current = None
-        self.timer = node.create_timer(0.01, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.timer.cancel()
-
-    def request(self, episode: dict) -> None:
-        self.pending = episode
-        self.current = episode["episode"]
-        self.timer.reset()
-        self._poll()
-
-    def repeated(self, episode: dict) -> bool:
-        """A repeat of the episode already set up: acknowledge it again, change nothing."""
-        if episode["episode"] != self.current:
-            return False
-        self.pending = episode
-        self.timer.reset()
-        self._poll()
-        return True
-
-    def _poll(self) -> None:
-        if self.pending is None:
-            return
-        # the ack itself must reach the driver too: wait for its subscription as well
-        if self.ack_pub.get_subscription_count() >= 1 and \
-                all(pub.get_subscription_count() >= n for pub, n in self.needs.items()):
-            self.ack_pub.publish(wire.control({"node": self.node.get_name(), "episode": self.pending["episode"]}))
-            self.pending = None
-            self.timer.cancel()
-
-
 def make_executor(events: bool = False, name: str = ""):
-    """The single-threaded executor; ``NCS_EXECUTOR=events`` (every node) or
-    ``NCS_EVENTS_NODES=plant,netem`` (the named ones) tries rclpy's experimental EventsExecutor,
-    which in rclpy 7.1 here neither ran steady-clock timers nor answered parameter services (the
-    handshake then never acknowledges), so it is not the default."""
+    """The executor: rclpy's EventsExecutor with ``events`` (the lock-step nodes: plant,
+    controller, relay; it dispatches from a C++ event queue instead of rebuilding a wait set of
+    every entity at each wake-up: ``NCS_EXECUTOR=single .venv/bin/python bench/bench_ros.py``
+    against the default measures the difference), else the single-threaded executor;
+    ``NCS_EXECUTOR=events`` or ``NCS_EVENTS_NODES=recorder,...`` choose it for other nodes,
+    ``NCS_EXECUTOR=single`` the single-threaded one for every node. In rclpy 7.1 the
+    EventsExecutor did not run steady-clock timers or answer parameter services; the rclpy here
+    does both (the relay's timers and coroutines, the nodes' parameter and prepare services)."""
+    if os.environ.get("NCS_EXECUTOR") == "single":
+        events = False
     if events or os.environ.get("NCS_EXECUTOR") == "events" or \
             (name and name in os.environ.get("NCS_EVENTS_NODES", "").split(",")):
         try:
@@ -171,6 +128,10 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
     """Init rclpy, spin the node until shutdown or SIGTERM/SIGINT, exit 0 on a clean stop."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from ncs_core.process import die_with_parent
+    if os.environ.get("NCS_PARENT_PID", "").isdigit():  # started by the launcher: end with it, however
+        die_with_parent(int(os.environ["NCS_PARENT_PID"]))  # it ends (SIGTERM to us, a clean stop)
+    signal.signal(signal.SIGTERM, _interrupt)
     rclpy.init(args=args)
     node = None
     code = 0
@@ -208,10 +169,3 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
         except (Exception, KeyboardInterrupt) as exc:  # a stop that interrupted rclpy mid-call
             print(f"shutdown: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
     return code
-
-
-def episode_of(msg) -> dict:
-    d = json.loads(msg.data)
-    if "episode" not in d or "seeds" not in d:
-        raise ValueError(f"episode message: expected keys episode, seeds; got {sorted(d)}")
-    return d

@@ -1,0 +1,66 @@
+"""``ncs netem relay``: the topic relay (:mod:`ncs_netem.topic_relay`) from the command line.
+
+Registered by ``ncs_engine.cli``; rclpy is imported only when the command runs.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+from ncs_core import validate as v
+
+from . import topics as tp
+
+
+def register(sub) -> None:
+    p = sub.add_parser("netem", help="network emulation of ROS 2 topics")
+    nsub = p.add_subparsers(dest="netem_cmd", required=True)
+    r = nsub.add_parser(
+        "relay", help="relay ROS 2 topics of any type with delay, loss and a time-stamp filter",
+        description="Relay each --path IN OUT (any message type, raw CDR; the type is taken from IN's publishers) "
+                    "with the project's delay laws, loss and time-stamp filter, seeded. Per-path options take one "
+                    "value for every path or one per path. Counts go to /diagnostics. Runs until Ctrl-C.")
+    r.add_argument("--path", nargs=2, action="append", required=True, metavar=("IN", "OUT"),
+                   help="input and output topic (repeat for several paths)")
+    r.add_argument("--delay", nargs="+", default=["0"], metavar="LAW",
+                   help="delay law: 0.05, uniform:0:0.1, normal:M:S:LO:HI, gamma:K:S:LO:HI, trace:FILE ... (default 0)")
+    r.add_argument("--drop", nargs="+", type=float, default=[0.0], metavar="P", help="drop probability (default 0)")
+    r.add_argument("--tso", nargs="+", choices=("on", "off"), default=["on"],
+                   help="time-stamp filter: discard a message older than the newest delivered (default on)")
+    r.add_argument("--seed", nargs="+", type=int, default=[], metavar="S", help="seed (default: path j has seed j)")
+    r.add_argument("--order", nargs="+", choices=tp.ORDERS, default=["auto"],
+                   help="what the filter orders by: auto (header stamp if the type starts with a std_msgs/Header, "
+                        "else arrival order), header, arrival")
+    r.add_argument("--use-sim-time", action="store_true", help="follow /clock (release at clock >= send + delay)")
+    r.add_argument("--diagnostics-period", type=float, default=1.0, metavar="S")
+    r.add_argument("--depth", type=int, default=100, help="history depth of the relay's topics")
+    r.add_argument("--name", default="topic_relay", help="node name")
+    r.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the environment's, else 0)")
+    r.set_defaults(func=cmd_relay)
+
+
+def overrides_of(a: argparse.Namespace) -> list:
+    """The node's parameters from the arguments, validated first (one-line error, nothing started)."""
+    ins, outs = [p[0] for p in a.path], [p[1] for p in a.path]
+    tso = [t == "on" for t in a.tso]
+    tp.paths_from_lists(ins, outs, a.delay, a.drop, tso, a.seed, a.order)
+    v.real("--diagnostics-period", a.diagnostics_period, lo=0.01, hi=3600.0)
+    v.integer("--depth", a.depth, lo=1, hi=100000)
+    from rclpy.parameter import Parameter
+    ps = [Parameter("inputs", value=ins), Parameter("outputs", value=outs), Parameter("delays", value=a.delay),
+          Parameter("drops", value=[float(x) for x in a.drop]), Parameter("tso", value=tso),
+          Parameter("orders", value=a.order), Parameter("use_sim_time", value=bool(a.use_sim_time)),
+          Parameter("diagnostics_period", value=float(a.diagnostics_period)), Parameter("depth", value=a.depth)]
+    if a.seed:
+        ps.append(Parameter("seeds", value=list(a.seed)))
+    return ps
+
+
+def cmd_relay(a: argparse.Namespace) -> int:
+    if a.domain_id is not None:
+        os.environ["ROS_DOMAIN_ID"] = str(v.integer("--domain-id", a.domain_id, lo=0, hi=232))
+    overrides = overrides_of(a)
+    print(f"ncs netem relay: ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0 (unset)')}, "
+          f"{'simulated time (/clock)' if a.use_sim_time else 'wall-clock time'}; Ctrl-C to stop", flush=True)
+    from .topic_relay import main
+    return main(args=[], overrides=overrides, name=a.name)

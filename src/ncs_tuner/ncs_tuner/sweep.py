@@ -1,0 +1,782 @@
+"""Robustness maps: one or several controllers over a grid of network and plant conditions.
+
+>>> from ncs_engine import LoopSpec
+>>> from ncs_tuner.sweep import Controller, parse_axis, sweep
+>>> res = sweep(LoopSpec.paper("P1"), [Controller("PID", (2.598, 1.330, 0.049))],
+...             [parse_axis("drop=0:0.5:11"), parse_axis("delay_max=0:0.3:13")], seeds=200,
+...             out="out/sweep")                                              # doctest: +SKIP
+>>> res.array("diverged_fraction", 0).shape                                   # doctest: +SKIP
+(11, 13)
+
+The grid is the product of its axes (``NAME=LO:HI:N`` or ``NAME=V1,V2,...``; :data:`AXES`), in
+the order given: the first two are a heatmap's x and y, any further ones facets. A *cell* is one
+condition; every controller runs on the same seeds in it (common random numbers), and those seeds
+are derived from the cell's loop (its full description, :meth:`LoopSpec.to_dict`) and the base
+seed, never from its place in the grid, so a cell's numbers do not depend on the grid it belongs
+to, on how the grid is split, or on where it runs. Each finished cell is stored under
+``OUT/cells/`` (atomically: temporary file, fsync, rename) under a digest of everything its
+numbers depend on, and reused when a sweep is run again (a killed sweep resumes).
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ncs_core import TimeGrid
+from ncs_core import validate as v
+from ncs_core.errors import NCSValueError
+from ncs_core.fileio import OutputLock, atomic_write, command_line, save_figure
+from ncs_engine import LoopSpec, as_params, mean_ci, simulate
+from ncs_netem import ChannelSpec, NetworkSpec
+from ncs_netem import delay as dl
+
+from .cluster import Progress, connect, run_tasks
+
+#: Axis name -> (kind, what it sets). ``_sc`` / ``_ca``: one path only; without: both paths.
+AXES: dict[str, tuple[str, str]] = {
+    "drop": ("prob", "packet drop probability, both paths"),
+    "drop_sc": ("prob", "drop probability, sensor->controller"),
+    "drop_ca": ("prob", "drop probability, controller->actuator"),
+    "delay_max": ("nonneg", "upper bound [s] of the delay law, both paths"),
+    "delay_max_sc": ("nonneg", "upper bound [s] of the sensor->controller delay law"),
+    "delay_max_ca": ("nonneg", "upper bound [s] of the controller->actuator delay law"),
+    "delay_min": ("nonneg", "lower bound [s] of the delay law, both paths"),
+    "delay_min_sc": ("nonneg", "lower bound [s] of the sensor->controller delay law"),
+    "delay_min_ca": ("nonneg", "lower bound [s] of the controller->actuator delay law"),
+    "delay": ("law", "delay law (as --delay), both paths"),
+    "delay_sc": ("law", "delay law, sensor->controller"),
+    "delay_ca": ("law", "delay law, controller->actuator"),
+    "tso": ("onoff", "time-stamp ordered buffers at both receivers (on, off)"),
+    "Ts": ("period", "sampling period [s] (a multiple of the plant step h)"),
+    "gain": ("factor", "plant gain factor"),
+    "time_constant": ("factor", "plant time-constant factor: R(s) -> R(alpha s)"),
+    "dead_time": ("factor", "plant dead-time factor: L -> beta L"),
+}
+ALIASES = {"tau": "time_constant", "K": "gain", "L": "dead_time", "Ts_s": "Ts"}
+#: Axes that set the same thing (one of each group per grid).
+_CONFLICTS = [("drop", "drop_sc"), ("drop", "drop_ca"), ("delay", "delay_sc"), ("delay", "delay_ca"),
+              ("delay_max", "delay_max_sc"), ("delay_max", "delay_max_ca"),
+              ("delay_min", "delay_min_sc"), ("delay_min", "delay_min_ca")]
+FIELDS = ("J_mean", "J_lo", "J_hi", "diverged_fraction", "ITAE", "ISCO")
+MAX_CELLS = 1_000_000
+STORE_VERSION = 1
+
+
+# ----------------------------------------------------------------------------------------------
+# grid
+# ----------------------------------------------------------------------------------------------
+
+def _clean(x: float) -> float:
+    """``x`` rounded to 12 significant digits: 0.15, not 0.15000000000000002, from a range."""
+    return float(f"{x:.12g}")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One axis of the grid: a name of :data:`AXES` and its values (floats, or strings for the
+    ``law`` and ``onoff`` kinds)."""
+
+    name: str
+    values: tuple
+
+    @property
+    def kind(self) -> str:
+        return AXES[self.name][0]
+
+    @property
+    def numeric(self) -> bool:
+        return self.kind not in ("law", "onoff")
+
+    def label(self, value) -> str:
+        return f"{self.name}={value:g}" if self.numeric else f"{self.name}={value}"
+
+
+def parse_axis(text: str) -> Axis:
+    """Read ``NAME=LO:HI:N`` (N values from LO to HI, both included) or ``NAME=V1,V2,...``.
+
+    Delay laws (``delay``, ``delay_sc``, ``delay_ca``) are listed with commas only
+    (``delay=uniform:0:0.1,gamma:2:0.02:0:0.1``); ``tso`` takes ``on``/``off``.
+    Raises :class:`NCSValueError` naming what was expected and what came.
+    """
+    if not isinstance(text, str) or "=" not in text:
+        raise NCSValueError("--axis", "NAME=LO:HI:N or NAME=V1,V2,... (e.g. drop=0:0.5:11)", text)
+    name, spec = (s.strip() for s in text.split("=", 1))
+    name = ALIASES.get(name, name)
+    if name not in AXES:
+        raise NCSValueError("--axis", "an axis name among " + ", ".join(AXES), text)
+    kind = AXES[name][0]
+    what = f"--axis {name}"
+    if not spec:
+        raise NCSValueError(what, "values after '=' (LO:HI:N or V1,V2,...)", text)
+    if kind == "law":
+        items = [s.strip() for s in spec.split(",")]
+        for s in items:
+            dl.parse(s)  # one-line error of its own on a bad law
+        values: tuple = tuple(items)
+    elif kind == "onoff":
+        table = {"on": "on", "off": "off", "1": "on", "0": "off", "true": "on", "false": "off"}
+        items = [s.strip().lower() for s in spec.split(",")]
+        bad = [s for s in items if s not in table]
+        if bad:
+            raise NCSValueError(what, "on and/or off (e.g. tso=on,off)", spec)
+        values = tuple(table[s] for s in items)
+    else:
+        if ":" in spec:
+            parts = spec.split(":")
+            try:
+                if len(parts) != 3:
+                    raise ValueError
+                lo, hi, n = float(parts[0]), float(parts[1]), parts[2]
+                if not n.strip().isdigit() or int(n) < 2 or not (math.isfinite(lo) and math.isfinite(hi)):
+                    raise ValueError
+            except ValueError:
+                raise NCSValueError(what, "LO:HI:N with N an integer >= 2 (or V1,V2,...)", spec) from None
+            values = tuple(_clean(x) for x in np.linspace(lo, hi, int(n)))
+        else:
+            try:
+                values = tuple(_clean(float(s)) for s in spec.split(","))
+            except ValueError:
+                raise NCSValueError(what, "numbers V1,V2,... (or LO:HI:N)", spec) from None
+        bad = [x for x in values if not _valid(kind, x)]
+        if bad:
+            need = {"prob": "probabilities in [0, 1]", "nonneg": "delays >= 0 s", "period": "periods > 0 s",
+                    "factor": "factors > 0"}[kind]
+            raise NCSValueError(what, need, spec)
+    if len(set(values)) != len(values):
+        raise NCSValueError(what, "distinct values", spec)
+    return Axis(name, values)
+
+
+def _valid(kind: str, x: float) -> bool:
+    if not math.isfinite(x):
+        return False
+    return {"prob": 0.0 <= x <= 1.0, "nonneg": x >= 0.0, "period": x > 0.0, "factor": x > 0.0}[kind]
+
+
+def check_axes(axes: Sequence[Axis]) -> list[Axis]:
+    axes = list(axes)
+    for a in axes:
+        if not isinstance(a, Axis):
+            raise v.NCSTypeError("axes", "Axis objects (parse_axis('drop=0:0.5:11'))", a)
+    names = [a.name for a in axes]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise NCSValueError("--axis", "each axis once", f"{dup[0]} {names.count(dup[0])} times")
+    for a, b in _CONFLICTS:
+        if a in names and b in names:
+            raise NCSValueError("--axis", f"either {a} (both paths) or {b} (one path)", f"both {a} and {b}")
+    n = math.prod(len(a.values) for a in axes)
+    if n > MAX_CELLS:
+        raise NCSValueError("--axis", f"a grid of at most {MAX_CELLS:,} cells", f"{n:,} cells")
+    return axes
+
+
+def _with_bounds(law: dl.DelayDistribution, lo: float | None, hi: float | None) -> dl.DelayDistribution:
+    if lo is None and hi is None:
+        return law
+    if law.is_trace:
+        raise NCSValueError("delay_min/delay_max", "a delay law with bounds (not a trace)", law.spec())
+    if law.kind == "constant":  # a constant delay is its own bound
+        return dl.Constant(hi if hi is not None else lo)
+    d = law.to_dict()
+    if lo is not None:
+        d["lo"] = lo
+    if hi is not None:
+        d["hi"] = hi
+    return dl.from_dict(d)
+
+
+def cell_loop(base: LoopSpec, condition: dict) -> LoopSpec:
+    """``base`` with one cell's condition (axis name -> value) applied.
+
+    Order: delay laws, their bounds, drop, TSO, Ts, plant scaling. Errors are one line.
+    """
+    c = condition
+    net = base.network
+    paths = {}
+    for p in ("sc", "ca"):
+        ch: ChannelSpec = getattr(net, p)
+        law = ch.delay
+        spec = c.get(f"delay_{p}", c.get("delay"))
+        if spec is not None:
+            law = dl.parse(spec)
+        law = _with_bounds(law, c.get(f"delay_min_{p}", c.get("delay_min")), c.get(f"delay_max_{p}", c.get("delay_max")))
+        drop = c.get(f"drop_{p}", c.get("drop", ch.drop_probability))
+        tso = ch.tso_buffer if "tso" not in c else c["tso"] == "on"
+        paths[p] = ChannelSpec(law, drop, tso, ch.arrival)
+    g = base.grid
+    grid = TimeGrid(c["Ts"], g.h, g.T) if "Ts" in c else g
+    plant = base.plant.scaled(c.get("gain", 1.0), c.get("time_constant", 1.0), c.get("dead_time", 1.0))
+    return base.replace(plant=plant, network=NetworkSpec(paths["sc"], paths["ca"]), grid=grid)
+
+
+def cell_seeds(loop: LoopSpec, n: int, base_seed: int = 0) -> np.ndarray:
+    """The ``n`` episode seeds of a cell: a :class:`numpy.random.SeedSequence` of the base seed,
+    spawned by a digest of the cell's loop (its condition, in full), so that a cell's seeds do
+    not depend on the grid it is part of."""
+    digest = hashlib.sha256(_canon(loop.to_dict()).encode()).digest()
+    key = tuple(int.from_bytes(digest[i:i + 4], "little") for i in range(0, 16, 4))
+    ss = np.random.SeedSequence(base_seed, spawn_key=key)
+    return (ss.generate_state(n, np.uint64) >> np.uint64(1)).astype(np.int64)
+
+
+def _canon(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=float)
+
+
+# ----------------------------------------------------------------------------------------------
+# controllers
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Controller:
+    """A controller to sweep: a label and ``(Kp, Ki, Kd)`` or ``(Kp, Ki, Kd, lambda, mu)``."""
+
+    label: str
+    params: tuple
+    source: str = ""
+    plant: Any = None  # the plant it was tuned for (a TransferFunction or preset name), if known
+
+    def __post_init__(self) -> None:
+        as_params(self.params)  # 3 or 5 finite numbers, or a one-line error
+        object.__setattr__(self, "params", tuple(float(x) for x in self.params))
+        if not isinstance(self.label, str) or not self.label:
+            raise NCSValueError("controller label", "a non-empty string", self.label)
+
+    @property
+    def kind(self) -> str:
+        return "PID" if len(self.params) == 3 else "FOPID"
+
+    def row(self) -> np.ndarray:
+        return as_params(self.params)[0]
+
+
+def params_label(params: Sequence[float]) -> str:
+    """``PID 2.598 1.33 0.049``: a controller's default label."""
+    kind = "PID" if len(params) == 3 else "FOPID"
+    return f"{kind} " + " ".join(f"{x:.4g}" for x in params)
+
+
+def controllers_from(source: str | Path, rows: Sequence[str] | None = None) -> list[Controller]:
+    """Controllers from a ``result.json`` of ``ncs tune``, a study run file (``runs/KEY.json``), or
+    a study folder (``docs/study``) with the run keys ``rows`` (e.g. ``t2_de-rand-1``)."""
+    p = Path(source)
+    if p.is_dir():
+        runs = p / "runs"
+        if not runs.is_dir():
+            raise NCSValueError("--from", "a study folder (with runs/), a result.json or a run .json", str(p))
+        keys = sorted(f.stem for f in runs.glob("*.json"))
+        if not rows:
+            raise NCSValueError("--rows", f"the run keys to take from {p} (e.g. {', '.join(keys[:3])})", "none")
+        missing = [r for r in rows if r not in keys]
+        if missing:
+            raise NCSValueError("--rows", f"run keys of {p}: " + ", ".join(keys), missing[0])
+        return [_from_file(runs / f"{r}.json") for r in rows]
+    if not p.is_file():
+        raise NCSValueError("--from", "a study folder, a result.json or a run .json", str(p))
+    if rows:
+        raise NCSValueError("--rows", "a study folder in --from (rows name its runs)", str(p))
+    return [_from_file(p)]
+
+
+def _from_file(p: Path) -> Controller:
+    try:
+        d = json.loads(p.read_text())
+        x = [float(a) for a in d["x"]]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise NCSValueError("--from", "a JSON file with the tuned gains 'x' (result.json or a study run)",
+                            f"{p} ({type(exc).__name__})") from None
+    if "key" in d:  # a study run
+        plant = d.get("plant")
+        if d.get("lumped") or not d.get("network", True):
+            plant = None  # tuned on another loop than the plant over the network: no check
+        return Controller(d["key"], tuple(x), str(p), plant)
+    plant = None
+    if isinstance(d.get("loop"), dict):
+        plant = LoopSpec.from_dict(d["loop"]).plant
+    label = p.parent.name if p.name == "result.json" else p.stem
+    return Controller(label or params_label(x), tuple(x), str(p), plant)
+
+
+def _same_plant(a, b) -> bool:
+    from ncs_plant import TransferFunction, preset
+    a = preset(a) if isinstance(a, str) else a
+    b = preset(b) if isinstance(b, str) else b
+    if not (isinstance(a, TransferFunction) and isinstance(b, TransferFunction)):
+        return True
+    return (a.num.shape == b.num.shape and a.den.shape == b.den.shape and np.allclose(a.num, b.num)
+            and np.allclose(a.den, b.den) and math.isclose(a.delay, b.delay))
+
+
+# ----------------------------------------------------------------------------------------------
+# one cell (runs on a worker)
+# ----------------------------------------------------------------------------------------------
+
+def _num(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+def run_cell(loop: LoopSpec, params: np.ndarray, labels: Sequence[str], seeds: np.ndarray, condition: dict,
+             key: str) -> dict:
+    """Every controller (rows of ``params``) on the cell's seeds; the cell's record.
+
+    The controllers run as one batch (lanes are independent: the numbers are those of separate
+    runs). Per controller: mean J with its 95 % CI, the fraction of diverged seeds, and ITAE and
+    ISCO averaged over the seeds that did not diverge (None if every seed diverged).
+    """
+    n = seeds.size
+    b = simulate(loop, np.repeat(params, n, axis=0), np.tile(seeds, params.shape[0]), full_metrics=False)
+    out = []
+    for c, label in enumerate(labels):
+        sl = slice(c * n, (c + 1) * n)
+        J = b.J[sl]
+        div = b.diverged[sl]
+        mu, lo, hi = mean_ci(J)
+        ok = ~div
+        itae = float(np.mean(b.metric("ITAE")[sl][ok])) if ok.any() else float("nan")
+        isco = float(np.mean(b.metric("ISCO")[sl][ok])) if ok.any() else float("nan")
+        out.append({"label": label, "params": [float(x) for x in params[c]], "J_mean": _num(mu),
+                    "J_lo": _num(lo), "J_hi": _num(hi), "diverged_fraction": float(div.mean()),
+                    "ITAE": _num(itae), "ISCO": _num(isco)})
+    return {"version": STORE_VERSION, "key": key, "condition": condition, "seeds": int(n),
+            "loop": loop.to_dict(), "controllers": out}
+
+
+def run_cells(cells: Sequence[tuple]) -> list[dict]:
+    """:func:`run_cell` of each ``(loop, params, labels, seeds, condition, key)``: one task of a
+    sweep (a few cells per task keep a cluster's cost per task small beside the episodes)."""
+    return [run_cell(*c) for c in cells]
+
+
+# ----------------------------------------------------------------------------------------------
+# the sweep
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class SweepResult:
+    """A finished sweep: the grid, the controllers, every cell's record, and arrays to plot.
+
+    Attributes
+    ----------
+    axes : list of Axis
+        In the grid's order (first two: heatmap x and y; further ones: facets).
+    controllers : list of Controller
+    records : list of dict
+        One per cell, in grid order (row-major over ``axes``): ``condition``, ``seeds``, ``loop``
+        and per controller ``J_mean``, ``J_lo``, ``J_hi``, ``diverged_fraction``, ``ITAE``, ``ISCO``.
+    threshold : float
+        Diverged fraction that marks the stability boundary.
+    stats : dict
+        ``cells``, ``computed``, ``reused``, ``wall_s``, ``cells_per_s`` (steady pace), ``episodes``.
+    files : dict
+        What was written (name -> path), when an output folder was given.
+    """
+
+    base: LoopSpec
+    axes: list
+    controllers: list
+    records: list
+    threshold: float
+    seeds: int
+    base_seed: int
+    stats: dict = field(default_factory=dict)
+    files: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(len(a.values) for a in self.axes)
+
+    def array(self, name: str, controller: int | str = 0) -> np.ndarray:
+        """``name`` (one of :data:`FIELDS`) of one controller over the grid, shaped like :attr:`shape`."""
+        if name not in FIELDS:
+            raise NCSValueError("field", "one of " + ", ".join(FIELDS), name)
+        c = self._ci(controller)
+        vals = [r["controllers"][c][name] for r in self.records]
+        return np.array([np.nan if x is None else x for x in vals], float).reshape(self.shape)
+
+    def _ci(self, controller: int | str) -> int:
+        if isinstance(controller, str):
+            labels = [c.label for c in self.controllers]
+            if controller not in labels:
+                raise NCSValueError("controller", "one of " + ", ".join(labels), controller)
+            return labels.index(controller)
+        return int(controller)
+
+
+def sweep(loop: LoopSpec, controllers: Sequence[Controller], axes: Sequence[Axis] = (), seeds: int = 200,
+          base_seed: int = 0, out: str | Path | None = None, threshold: float = 0.5, jobs: int | None = None,
+          scheduler: str | None = None, verbose: bool = True, fresh: bool = False, plots: bool = True,
+          chunk: int | None = None) -> SweepResult:
+    """Run every controller in every cell of the grid ``axes`` around the loop ``loop``.
+
+    Parameters
+    ----------
+    loop : LoopSpec
+        The nominal loop; each cell changes what its axes name (:func:`cell_loop`).
+    controllers : sequence of Controller
+    axes : sequence of Axis
+        From :func:`parse_axis`; none: the nominal loop alone.
+    seeds : int
+        Episodes per controller and cell.
+    base_seed : int
+        Mixed into every cell's seeds (:func:`cell_seeds`).
+    out : path, optional
+        Folder for ``cells/`` (the store), ``cells.csv``, ``cells.json``, the heatmaps and
+        ``report.md``. Without it nothing is stored or reused.
+    threshold : float
+        Diverged fraction in (0, 1) that marks the stability boundary (default 0.5).
+    jobs, scheduler :
+        Where the cells run (:func:`ncs_tuner.cluster.run_tasks`); the numbers are the same.
+    fresh : bool
+        Ignore stored cells (recompute and overwrite them).
+    plots : bool
+        Draw the heatmaps (with ``out``).
+    chunk : int, optional
+        Cells per task (default: 1 for up to 127 cells to run, then up to 8, about 64 tasks); a
+        cell's numbers do not depend on it.
+    """
+    if not isinstance(loop, LoopSpec):
+        raise v.NCSTypeError("loop", "a LoopSpec", loop)
+    controllers = list(controllers)
+    if not controllers:
+        raise NCSValueError("controllers", "at least one (--params, or --from)", "none")
+    for c in controllers:
+        if not isinstance(c, Controller):
+            raise v.NCSTypeError("controllers", "Controller objects", c)
+        if c.plant is not None and not _same_plant(c.plant, loop.plant):
+            tuned = c.plant if isinstance(c.plant, str) else (c.plant.name or repr(c.plant))
+            raise NCSValueError("--plant", f"the plant controller {c.label} was tuned for ({tuned})",
+                                loop.plant.name or repr(loop.plant))
+    labels = [c.label for c in controllers]
+    if len(set(labels)) != len(labels):
+        raise NCSValueError("controller labels", "distinct labels (--labels)", labels)
+    axes = check_axes(axes)
+    seeds = v.integer("seeds", seeds, lo=2, hi=10**6)
+    base_seed = v.integer("seed", base_seed, lo=0, hi=2**63 - 1)
+    threshold = v.real("threshold", threshold, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    if chunk is not None:
+        chunk = v.integer("chunk", chunk, lo=1)
+    params = np.vstack([c.row() for c in controllers])
+
+    # every cell's loop is built (and so checked) before anything runs
+    conditions = [dict(zip([a.name for a in axes], combo)) for combo in itertools.product(*[a.values for a in axes])]
+    tasks, keys = [], []
+    for cond in conditions:
+        try:
+            cl = cell_loop(loop, cond)
+        except NCSValueError as exc:
+            where = ", ".join(Axis(k, ()).label(x) for k, x in cond.items())
+            raise NCSValueError(f"grid cell {where}: {exc.name}", exc.expected, exc.got) from None
+        s = cell_seeds(cl, seeds, base_seed)
+        key = hashlib.sha256(_canon({"version": STORE_VERSION, "loop": cl.to_dict(), "params": params.tolist(),
+                                     "labels": labels, "seeds": s.tolist()}).encode()).hexdigest()[:24]
+        tasks.append((cl, params, labels, s, cond, key))
+        keys.append(key)
+
+    if scheduler is not None:  # a scheduler that is not there is a one-line error before anything runs
+        connect(scheduler).close()
+    out_p = Path(out) if out is not None else None
+    # one writer per folder; the lock also clears temporary files a killed run left
+    lock = OutputLock(out_p, command_line()).acquire() if out_p is not None else None
+    try:
+        return _sweep(loop, controllers, axes, tasks, keys, seeds, base_seed, out_p, threshold, jobs, scheduler,
+                      verbose, fresh, plots, chunk)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _sweep(loop, controllers, axes, tasks, keys, seeds, base_seed, out_p, threshold, jobs, scheduler, verbose,
+           fresh, plots, chunk) -> SweepResult:
+    """:func:`sweep` once its arguments are checked and its output folder locked."""
+    store = out_p / "cells" if out_p is not None else None
+    records: list = [None] * len(tasks)
+    if store is not None:
+        store.mkdir(parents=True, exist_ok=True)
+        if not fresh:
+            for i, k in enumerate(keys):
+                f = store / f"{k}.json"
+                if f.exists():
+                    try:
+                        rec = json.loads(f.read_text())
+                    except ValueError:
+                        continue
+                    if rec.get("key") == k:
+                        records[i] = rec
+    todo = [i for i, r in enumerate(records) if r is None]
+    reused = len(tasks) - len(todo)
+    prog = Progress("sweep", len(tasks), reused=reused, unit="cells") if verbose else None
+    if verbose:
+        where = f"scheduler {scheduler}" if scheduler else f"{jobs or 'all'} local job(s)"
+        print(f"sweep: {len(tasks)} cells x {len(controllers)} controller(s) x {seeds} seeds "
+              f"({len(todo) * len(controllers) * seeds:,} episodes to run, {reused} cells reused) on {where}",
+              file=sys.stderr, flush=True)
+
+    if chunk is None:
+        chunk = max(1, min(8, len(todo) // 64))
+    groups = [todo[k:k + chunk] for k in range(0, len(todo), chunk)]
+    t0 = time.perf_counter()
+    progress_rate = Progress("sweep", len(todo), unit="cells", every=math.inf, stream=io.StringIO())
+
+    def on_result(j: int, recs: list) -> None:
+        for i, rec in zip(groups[j], recs):
+            records[i] = rec
+            if store is not None:
+                atomic_write(store / f"{rec['key']}.json", json.dumps(rec, indent=1))
+        progress_rate.step(len(recs))
+        if prog is not None:
+            prog.step(len(recs))
+
+    run_tasks(run_cells, [([tasks[i] for i in g],) for g in groups], jobs=jobs, scheduler=scheduler,
+              on_result=on_result)
+    wall = time.perf_counter() - t0
+    res = SweepResult(loop, axes, controllers, records, threshold, seeds, base_seed,
+                      stats={"cells": len(tasks), "computed": len(todo), "reused": reused, "wall_s": wall,
+                             "cells_per_s": progress_rate.rate, "episodes": len(todo) * len(controllers) * seeds})
+    if out_p is not None:
+        write_outputs(res, out_p, plots=plots)
+    return res
+
+
+# ----------------------------------------------------------------------------------------------
+# files: CSV, JSON, heatmaps, report
+# ----------------------------------------------------------------------------------------------
+
+def _fmt(x, nd: int = 4) -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}g}"
+
+
+def describe_loop(loop: LoopSpec) -> str:
+    n, g = loop.network, loop.grid
+    tf = loop.plant
+    return (f"plant {tf.name or 'custom'} (num {tf.num.tolist()}, den {tf.den.tolist()}, dead time {tf.delay:g} s); "
+            f"Ts {g.Ts:g} s, h {g.h:g} s, T {g.T:g} s; SC delay {n.sc.delay.spec()}, drop {n.sc.drop_probability:g}; "
+            f"CA delay {n.ca.delay.spec()}, drop {n.ca.drop_probability:g}; TSO {'on' if n.sc.tso_buffer else 'off'}"
+            f"/{'on' if n.ca.tso_buffer else 'off'}; arrival {n.sc.arrival}")
+
+
+def write_outputs(res: SweepResult, out: Path, plots: bool = True) -> None:
+    names = [a.name for a in res.axes]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["cell", *names, "controller", "seeds", *FIELDS])
+    for i, r in enumerate(res.records):
+        for c in r["controllers"]:
+            w.writerow([i, *[r["condition"][n] for n in names], c["label"], r["seeds"],
+                        *["" if c[f] is None else repr(c[f]) for f in FIELDS]])
+    atomic_write(out / "cells.csv", buf.getvalue())
+    doc = {"base_loop": res.base.to_dict(), "axes": [{"name": a.name, "values": list(a.values)} for a in res.axes],
+           "controllers": [{"label": c.label, "params": list(c.params), "source": c.source} for c in res.controllers],
+           "seeds": res.seeds, "base_seed": res.base_seed, "threshold": res.threshold,
+           "cells": [{"cell": i, "key": r["key"], "condition": r["condition"], "controllers": r["controllers"]}
+                     for i, r in enumerate(res.records)]}
+    atomic_write(out / "cells.json", json.dumps(doc, indent=1))
+    res.files.update({"cells.csv": out / "cells.csv", "cells.json": out / "cells.json"})
+    pngs = plot_sweep(res, out) if plots else []
+    for p in pngs:
+        res.files[p.name] = p
+    write_report(res, out, pngs)
+    res.files["report.md"] = out / "report.md"
+
+
+def _facets(res: SweepResult) -> list[tuple[dict, list[int]]]:
+    """(facet condition, flat cell indices in x-y order) per combination of the axes beyond two."""
+    shape = res.shape
+    idx = np.arange(len(res.records)).reshape(shape) if shape else np.arange(1)
+    if len(res.axes) <= 2:
+        return [({}, idx.ravel().tolist())]
+    out = []
+    for combo in itertools.product(*[range(n) for n in shape[2:]]):
+        cond = {a.name: a.values[k] for a, k in zip(res.axes[2:], combo)}
+        out.append((cond, idx[(slice(None), slice(None)) + combo].ravel().tolist()))
+    return out
+
+
+def _facet_name(cond: dict) -> str:
+    if not cond:
+        return "heatmap.png"
+    s = "_".join(f"{k}{x:g}" if isinstance(x, float) else f"{k}{x}" for k, x in cond.items())
+    return "heatmap_" + "".join(ch if ch.isalnum() or ch in "._-" else "-" for ch in s) + ".png"
+
+
+def _edges(vals: np.ndarray) -> np.ndarray:
+    if vals.size == 1:
+        return np.array([vals[0] - 0.5, vals[0] + 0.5])
+    mid = (vals[1:] + vals[:-1]) / 2
+    return np.concatenate([[vals[0] - (mid[0] - vals[0])], mid, [vals[-1] + (vals[-1] - mid[-1])]])
+
+
+def _coords(a: Axis) -> tuple[np.ndarray, list | None]:
+    if a.numeric:
+        return np.array(a.values, float), None
+    return np.arange(len(a.values), dtype=float), [str(x) for x in a.values]
+
+
+def plot_sweep(res: SweepResult, out: Path) -> list[Path]:
+    """Heatmaps of mean J (log colour scale, one panel per controller, side by side) with the
+    stability boundary (the contour where the diverged fraction crosses the threshold) and a cross
+    on every cell at or past it; one PNG per facet. A one-axis sweep is drawn as curves."""
+    if not res.axes:
+        return []
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    C = len(res.controllers)
+    J = np.stack([res.array("J_mean", c) for c in range(C)])
+    F = np.stack([res.array("diverged_fraction", c) for c in range(C)])
+    pngs = []
+    fixed = describe_loop(res.base)
+    caption = (f"{res.seeds} seeds per controller and cell (shared by the controllers); stability boundary: "
+               f"diverged fraction = {res.threshold:g} (white line; x: cells at or past it). Nominal loop: {fixed}")
+    if len(res.axes) == 1:
+        a = res.axes[0]
+        x, ticks = _coords(a)
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        ax2 = ax.twinx()
+        for c, ctrl in enumerate(res.controllers):
+            lo, hi = res.array("J_lo", c), res.array("J_hi", c)
+            line, = ax.plot(x, J[c], marker="o", ms=3, label=f"{ctrl.label}: mean J")
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.25, lw=0)
+            ax2.plot(x, F[c], ls="--", color=line.get_color(), lw=1, label=f"{ctrl.label}: diverged fraction")
+        ax2.axhline(res.threshold, color="k", lw=0.6, ls=":")
+        ax.set_yscale("log")
+        ax.set_xlabel(f"{a.name}: {AXES[a.name][1]}")
+        ax.set_ylabel("mean J (95% CI band)")
+        ax2.set_ylabel("fraction of seeds diverged")
+        ax2.set_ylim(-0.02, 1.02)
+        if ticks:
+            ax.set_xticks(x, ticks, rotation=20, fontsize=7)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="best")
+        fig.text(0.01, 0.005, caption, fontsize=6, wrap=True, va="bottom")
+        fig.subplots_adjust(bottom=0.22)
+        p = out / "heatmap.png"
+        _savefig(fig, p)
+        plt.close(fig)
+        return [p]
+    ax_x, ax_y = res.axes[0], res.axes[1]
+    xv, xt = _coords(ax_x)
+    yv, yt = _coords(ax_y)
+    finite = J[np.isfinite(J) & (J > 0)]
+    norm = LogNorm(vmin=float(finite.min()), vmax=max(float(finite.max()), float(finite.min()) * 1.01)) \
+        if finite.size else None
+    for cond, flat in _facets(res):
+        sel = np.array(flat)
+        fig, axs = plt.subplots(1, C, figsize=(4.4 * C + 1.2, 4.4), squeeze=False, sharey=True)
+        mesh = None
+        for c, ctrl in enumerate(res.controllers):
+            ax = axs[0, c]
+            Jc = J[c].reshape(-1)[sel].reshape(len(xv), len(yv)).T  # rows: y
+            Fc = F[c].reshape(-1)[sel].reshape(len(xv), len(yv)).T
+            mesh = ax.pcolormesh(_edges(xv), _edges(yv), Jc, norm=norm, cmap="viridis", shading="flat")
+            if len(xv) >= 2 and len(yv) >= 2 and np.nanmin(Fc) < res.threshold <= np.nanmax(Fc):
+                ax.contour(xv, yv, Fc, levels=[res.threshold], colors="white", linewidths=2)
+            X, Y = np.meshgrid(xv, yv)
+            bad = Fc >= res.threshold
+            ax.plot(X[bad], Y[bad], "x", color="white", ms=4, mew=0.8)
+            ax.set_title(ctrl.label if ctrl.kind in ctrl.label else f"{ctrl.label} ({ctrl.kind})", fontsize=9)
+            ax.set_xlabel(f"{ax_x.name}: {AXES[ax_x.name][1]}", fontsize=8)
+            if xt:
+                ax.set_xticks(xv, xt, rotation=20, fontsize=7)
+            if c == 0:
+                ax.set_ylabel(f"{ax_y.name}: {AXES[ax_y.name][1]}", fontsize=8)
+                if yt:
+                    ax.set_yticks(yv, yt, fontsize=7)
+        fig.subplots_adjust(bottom=0.24, top=0.88, left=0.07 if C > 1 else 0.12, right=0.86, wspace=0.08)
+        if mesh is not None:
+            cax = fig.add_axes((0.88, 0.24, 0.015, 0.64))
+            fig.colorbar(mesh, cax=cax, label="mean J = ITAE + ISCO (log)")
+        title = "Robustness map" + (": " + ", ".join(Axis(k, ()).label(x) for k, x in cond.items()) if cond else "")
+        fig.suptitle(title, fontsize=10)
+        fig.text(0.01, 0.005, caption, fontsize=6, wrap=True, va="bottom")
+        p = out / _facet_name(cond)
+        _savefig(fig, p)
+        plt.close(fig)
+        pngs.append(p)
+    return pngs
+
+
+def _savefig(fig, path: Path) -> None:
+    save_figure(fig, path, dpi=110, metadata={"Software": None})  # no version stamp: same bytes anywhere
+
+
+def boundary(res: SweepResult, controller: int = 0) -> list[tuple]:
+    """Per value of the second axis (and facet): the last value of the first axis, going up from
+    its first, before the diverged fraction reaches the threshold (None: not even the first;
+    the last value itself: never)."""
+    if len(res.axes) < 1:
+        return []
+    F = res.array("diverged_fraction", controller)
+    F = F.reshape(F.shape[0], -1)  # x by (y, facets)
+    rows = []
+    for j in range(F.shape[1]):
+        col = F[:, j]
+        k = 0
+        while k < col.size and col[k] < res.threshold:
+            k += 1
+        rows.append((j, None if k == 0 else res.axes[0].values[k - 1], k == col.size))
+    return rows
+
+
+def write_report(res: SweepResult, out: Path, pngs: Sequence[Path]) -> None:
+    ax = res.axes
+    L = ["# Robustness map", "",
+         f"Nominal loop: {describe_loop(res.base)}.", "",
+         f"{res.seeds} seeds per controller and cell (the same seeds for every controller in a cell, derived from "
+         f"the cell's loop and base seed {res.base_seed}); {len(res.records)} cells. J = ITAE + ISCO (mean with "
+         f"its 95 % CI); ITAE and ISCO are means over the seeds that did not diverge; the stability boundary is "
+         f"where the fraction of diverged seeds reaches {res.threshold:g}.", "",
+         "| controller | kind | params | from |", "|---|---|---|---|"]
+    for c in res.controllers:
+        L.append(f"| {c.label} | {c.kind} | {' '.join(f'{x:.6g}' for x in c.params)} | {c.source or 'given'} |")
+    L += ["", "| axis | values | sets |", "|---|---|---|"]
+    for a in ax:
+        vals = ", ".join(f"{x:g}" if a.numeric else str(x) for x in a.values)
+        L.append(f"| {a.name} | {vals} | {AXES[a.name][1]} |")
+    L.append("")
+    for p in pngs:
+        L += [f"![{p.stem}]({p.name})", ""]
+    if ax:
+        L += [f"## Stability boundary along {ax[0].name}", "",
+              f"The largest {ax[0].name} (going up from {ax[0].label(ax[0].values[0]).split('=')[1]}) before the diverged fraction reaches "
+              f"{res.threshold:g}; '-' where even the first value is past it, '>= last' where no value is.", ""]
+        rest = ax[1:]
+        combos = list(itertools.product(*[a.values for a in rest])) if rest else [()]
+        head = [a.name for a in rest] + [c.label for c in res.controllers]
+        L += ["| " + " | ".join(head or ["-"]) + " |", "|" + "---|" * max(1, len(head))]
+        bounds = [boundary(res, c) for c in range(len(res.controllers))]
+        for j, combo in enumerate(combos):
+            cells = [f"{x:g}" if isinstance(x, float) else str(x) for x in combo]
+            for b in bounds:
+                _, last, never = b[j]
+                cells.append("-" if last is None else (f">= {last:g}" if never else f"{last:g}"))
+            L.append("| " + " | ".join(cells) + " |")
+        L.append("")
+    if len(res.records) <= 60:
+        L += ["## Every cell", "", "| " + " | ".join([a.name for a in ax] + ["controller", "J [95% CI]", "diverged",
+                                                                         "ITAE", "ISCO"]) + " |",
+              "|" + "---|" * (len(ax) + 5)]
+        for r in res.records:
+            for c in r["controllers"]:
+                cond = [f"{r['condition'][a.name]:g}" if a.numeric else str(r["condition"][a.name]) for a in ax]
+                L.append("| " + " | ".join(cond + [c["label"], f"{_fmt(c['J_mean'])} [{_fmt(c['J_lo'])}, "
+                                                   f"{_fmt(c['J_hi'])}]", f"{c['diverged_fraction']:.0%}",
+                                                   _fmt(c["ITAE"]), _fmt(c["ISCO"])]) + " |")
+        L.append("")
+    L += ["Every number: `cells.csv` (one row per cell and controller), `cells.json`; the store of finished "
+          "cells (reused when the sweep runs again): `cells/`.", ""]
+    atomic_write(out / "report.md", "\n".join(L))

@@ -1,0 +1,324 @@
+"""Integration scenarios for the ROS 2 testbed, in launch_testing's shape, run by tests/test_ros.py.
+
+Each scenario starts the real node processes (inside the private network namespace the test
+created), waits until they are ready, acts, shuts down and reports every exit code; the report is
+printed as one JSON line (``SCENARIO {...}``) for the test to assert on.
+
+    python tests/ros_scenarios.py NAME OUT_DIR
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ncs_bringup.driver import EpisodeError, EpisodeSession
+from ncs_bringup.launch import NodeFailed
+from ncs_bringup.params import node_params, write_params
+from ncs_bringup.score import score
+from ncs_core import TimeGrid
+from ncs_engine import LoopSpec, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+PID = [2.598099, 1.329863, 0.049072, 1.0, 1.0]
+FOPID = [2.522454, 1.470881, 0.182351, 0.989966, 0.766836]
+
+
+def _loop(T: float) -> LoopSpec:
+    return LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, T))
+
+
+def _engine(loop, P, seeds) -> dict:
+    b = simulate(loop, np.atleast_2d(P), seeds)
+    return {"J": b.J.tolist(), "counts": b.counts.tolist()}
+
+
+def _scored(rec: dict) -> dict:
+    sc = score(rec["path"])
+    return {"J": sc["J"].tolist(), "counts": None if sc["counts"] is None else sc["counts"].tolist(),
+            "result_counts": None if rec["counts"] is None else rec["counts"].tolist(), "topics": sc["topics"],
+            "instants": rec["instants"], "feedback": rec["feedback"], "overruns": rec["overruns"],
+            "path": rec["path"]}
+
+
+def _exits(s) -> dict:
+    return {"exit_codes": s.launcher.exit_codes,
+            "logs": {p.name: p.tail(40) for p in s.launcher.procs if p.popen.returncode != 0}}
+
+
+# ---- the project's own nodes ------------------------------------------------------------------
+
+def protocol(out: Path) -> dict:
+    """Single-lane and lanes protocols, blocks, parameters refused and live, mid-episode sets."""
+    loop = _loop(3.0)
+    P = np.array([PID, FOPID, PID, FOPID, PID, FOPID])
+    seeds = [1, 2, 3, 4, 2**40, 6]
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
+    res: dict = {"engine": _engine(loop, P, seeds), "engine_single": _engine(loop, P[:1], [7])}
+    with EpisodeSession(pf, log_dir=out / "logs", domain=11) as s:
+        d = s.driver
+        d.set_controller(P[:1])
+        res["single"] = _scored(d.run_episode([7], loop.to_dict(), P[:1], name="single"))
+        d.set_controller(P)
+        res["lanes"] = _scored(d.run_episode(seeds, loop.to_dict(), P, name="lanes"))
+        res["blocks"] = {str(B): _scored(d.run_episode(seeds, loop.to_dict(), P, name=f"block{B}", block=B))
+                         for B in (7, "auto")}
+        try:
+            d.run_episode(seeds, loop.to_dict(), P, name="too_big", block=22)
+            res["block_refused"] = None
+        except Exception as exc:
+            res["block_refused"] = str(exc)
+        res["refused"] = _refusals(s)
+        # scalar gains, as `ros2 param set /ncs/controller kp 2.598099` sends them
+        from rclpy.parameter import Parameter
+        d.set_parameters([Parameter(n, Parameter.Type.DOUBLE, float(x)) for n, x in zip(("kp", "ki", "kd"), PID)]
+                         + [Parameter("lambda", Parameter.Type.DOUBLE, 1.0), Parameter("mu", Parameter.Type.DOUBLE, 1.0)])
+        res["scalar"] = _scored(d.run_episode([7], loop.to_dict(), None, name="scalar"))
+        res["scalar_lanes"] = _scored(d.run_episode(seeds[:3], loop.to_dict(), None, name="scalar_lanes"))
+        res["engine_scalar_lanes"] = _engine(loop, np.array([PID] * 3), seeds[:3])
+        res["mid_episode"] = _mid_episode(s, loop, seeds)
+    res.update(_exits(s))
+    return res
+
+
+def _set(s, node: str, name: str, value) -> str | None:
+    """Set one parameter of ``/ncs/<node>`` through its service: None if accepted, else the reason."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    cli = AsyncParameterClient(s.node, f"/ncs/{node}")
+    s.driver.spin_until(cli.services_are_ready, 20, f"{node}'s parameter services")
+    fut = cli.set_parameters([Parameter(name, value=value)])
+    s.driver.spin_until(fut.done, 20, f"{node} set_parameters")
+    r = fut.result().results[0]
+    return None if r.successful else r.reason
+
+
+def _get(s, node: str, name: str):
+    from rclpy.parameter_client import AsyncParameterClient
+    from rclpy.parameter import parameter_value_to_python
+    cli = AsyncParameterClient(s.node, f"/ncs/{node}")
+    fut = cli.get_parameters([name])
+    s.driver.spin_until(fut.done, 20, f"{node} get_parameters")
+    return parameter_value_to_python(fut.result().values[0])
+
+
+BAD = [("plant", "Ts", -0.01), ("plant", "plant", "P9"), ("plant", "h", 0.003), ("controller", "oustaloup_N", -3),
+       ("controller", "band", [100.0, 0.01]), ("controller", "kp", -1.0), ("controller", "lambda", [1.0, 2.5]),
+       ("controller", "kp", "three"), ("netem", "drop_sc", 1.5), ("netem", "delay_ca", "uniform:0.2:0.1"),
+       ("netem", "arrival", "sometimes")]
+
+
+def _refusals(s) -> dict:
+    out = {}
+    for node, name, value in BAD:
+        before = _get(s, node, name)
+        reason = _set(s, node, name, value)
+        out[f"{node}.{name}={value!r}"] = {"reason": reason, "kept": _get(s, node, name) == before}
+    out["alive"] = {p.name: p.popen.poll() is None for p in s.launcher.procs}
+    return out
+
+
+def _mid_episode(s, loop, seeds) -> dict:
+    """During an episode: a gain change is refused with the reason; the live set-point is accepted."""
+    import json as _json
+    from ncs_interfaces.action import RunEpisode
+    d = s.driver
+    longer = _loop(20.0)
+    d.set_controller(np.array([PID] * len(seeds)))
+    for node, name in (("netem", "horizon"), ("plant", "horizon")):
+        _set(s, node, name, 20.0)
+    fb: list = []
+    goal = RunEpisode.Goal(name="mid", seeds=seeds, block=1, protocol="lanes", loop_json=_json.dumps(longer.to_dict()))
+    sent = d.action.send_goal_async(goal, feedback_callback=lambda f: fb.append(int(f.feedback.instant)))
+    d.spin_until(sent.done, 30, "goal accepted")
+    res_f = sent.result().get_result_async()
+    d.spin_until(lambda: fb or res_f.done(), 120, "the first feedback")
+    out = {"kp": _set(s, "controller", "kp", 3.0), "Ts": _set(s, "plant", "Ts", 0.02),
+           "drop": _set(s, "netem", "drop_sc", 0.2), "setpoint": _set(s, "controller", "setpoint", 1.0),
+           "during": not res_f.done()}
+    d.spin_until(res_f.done, 300, "the episode's result")
+    r = res_f.result().result
+    out["result"] = {"success": r.success, "message": r.message, "instants": r.instants}
+    out["feedback"] = fb
+    for node, name in (("netem", "horizon"), ("plant", "horizon")):
+        _set(s, node, name, loop.grid.T)
+    return out
+
+
+# ---- your own node: the examples --------------------------------------------------------------
+
+def _example(name: str, domain: int, log: Path, args=()) -> subprocess.Popen:
+    from ncs_bringup.dds import local_env
+    env = local_env(domain)
+    return subprocess.Popen([sys.executable, str(ROOT / "examples" / name), *args], env=env,
+                            stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(p: subprocess.Popen) -> int:
+    if p.poll() is None:
+        os.killpg(p.pid, signal.SIGINT)
+        try:
+            p.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    return p.returncode
+
+
+def examples(out: Path) -> dict:
+    """The example controller with the project's plant, and the example plant with the project's
+    controller: each episode scored from its MCAP against the engine."""
+    loop = _loop(3.0)
+    P = np.array([PID])
+    res: dict = {"engine": _engine(loop, P, [5])}
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
+    for role, script, args, dom in (("controller", "controller_node.py",
+                                     ["--kp", str(PID[0]), "--ki", str(PID[1]), "--kd", str(PID[2])], 12),
+                                    ("plant", "plant_node.py", [], 13)):
+        said: list = []
+        with EpisodeSession(pf, log_dir=out / f"logs_{role}", domain=dom, external=(role,)) as s:
+            t_wait = time.monotonic()
+            try:
+                s.wait_external(timeout=2.0, say=said.append)   # nothing there yet: names what it waits for
+                waited = "found"
+            except EpisodeError as exc:
+                waited = str(exc)
+            ex = _example(script, dom, out / f"{role}_example.log", args)
+            try:
+                s.wait_external(timeout=60, say=said.append)
+                if role == "plant":
+                    s.driver.set_controller(P)
+                rec = s.driver.run_episode([5], loop.to_dict(), P, name=f"example_{role}")
+                r = _scored(rec)
+            finally:
+                code = _stop(ex)
+        res[role] = {**r, "said": said, "first_wait": waited, "waited_s": time.monotonic() - t_wait,
+                     "example_exit": code, "example_log": (out / f"{role}_example.log").read_text()[-2000:],
+                     **_exits(s)}
+    return res
+
+
+# ---- the command line ---------------------------------------------------------------------------
+
+def _ncs(*args, env=None, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "ncs_engine.cli", "launch", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env, **kw)
+
+
+def cli_external(out: Path) -> dict:
+    """``ncs launch episode --external controller``: prints the domain id and what it waits for;
+    the episode runs when the example controller appears; J is compared with the engine."""
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    p = _ncs("episode", "--external", "controller", "--horizon", "2", "--params", *map(str, PID[:3]),
+             "--seed0", "3", "--out", str(out / "cli"), env=env)
+    lines: list = []
+    t0 = time.monotonic()
+    ex = None
+    while True:
+        line = p.stdout.readline()
+        if not line:
+            break
+        lines.append(line.rstrip())
+        if ex is None and line.startswith("waiting for your controller"):
+            time.sleep(1.0)  # it keeps waiting
+            ex = _example("controller_node.py", 42, out / "example.log",
+                          ["--kp", str(PID[0]), "--ki", str(PID[1]), "--kd", str(PID[2])])
+        if time.monotonic() - t0 > 200:
+            p.kill()
+            break
+    code = p.wait()
+    ex_code = _stop(ex) if ex is not None else None
+    return {"lines": lines, "exit": code, "example_exit": ex_code}
+
+
+def realtime(out: Path) -> dict:
+    """``--real-time-factor 1``: the episode takes its simulated time on the wall clock; the CLI
+    prints the overruns and the nodes they are counted against."""
+    t0 = time.monotonic()
+    p = _ncs("episode", "--lanes", "1", "--horizon", "1", "--real-time-factor", "1", "--out", str(out / "rt"),
+             "--domain-id", "14")
+    text, _ = p.communicate(timeout=300)
+    return {"lines": text.splitlines(), "exit": p.returncode, "wall_s": time.monotonic() - t0}
+
+
+def tune(out: Path) -> dict:
+    """``ncs launch tune`` end to end on a tiny budget."""
+    p = _ncs("tune", "--controller", "pid", "--generations", "2", "--population", "4", "--repeats", "1",
+             "--reeval-seeds", "2", "--horizon", "1", "--out", str(out / "tune"), "--domain-id", "15")
+    text, _ = p.communicate(timeout=600)
+    res = {"lines": text.splitlines()[-20:], "exit": p.returncode}
+    f = out / "tune" / "result.json"
+    res["result"] = json.loads(f.read_text()) if f.exists() else None
+    return res
+
+
+def fault(out: Path) -> dict:
+    """A controller killed mid-episode: the error names it, the rest stop cleanly."""
+    loop = LoopSpec.paper("P1")
+    P = np.array([PID] * 4)
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
+    res: dict = {}
+    s = EpisodeSession(pf, log_dir=out / "logs", domain=16)
+    try:
+        with s:
+            s.driver.set_controller(P)
+            victim = s.launcher.proc("controller")
+
+            def kill_later():
+                if victim.popen.poll() is None and s.driver.feedback:
+                    os.kill(victim.popen.pid, signal.SIGKILL)
+                s.launcher.check()
+            s.driver.watchdog = kill_later
+            s.driver.run_episode(np.arange(4), loop.to_dict(), P, name="killed")
+            res["error"] = None
+    except NodeFailed as exc:
+        res["error"] = {"node": exc.name, "code": exc.code}
+    res["exit_codes"] = s.launcher.exit_codes
+    res["logs"] = {p.name: p.tail(40) for p in s.launcher.procs if p.popen.returncode not in (0, -9)}
+    res["alive_after"] = [p.name for p in s.launcher.procs if p.popen.poll() is None]
+    return res
+
+
+def multihost(out: Path) -> dict:
+    """The multi-host opt-in between two network namespaces this scenario creates (inside the
+    test's private one): plant, netem, recorder and driver on host A, the controller on host B,
+    DDS on the veth pair only (UDP, no shared memory). Same J and counts as the engine."""
+    from ncs_bringup.dds import DdsScope
+    from ncs_bringup.netns import VethHosts
+    loop = _loop(2.0)
+    P = np.array([PID, FOPID, PID])
+    seeds = [11, 12, 13]
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
+    with VethHosts() as hosts:
+        a = DdsScope("subnet", hosts.addr_a, (hosts.addr_b,))
+        b = DdsScope("subnet", hosts.addr_b, (hosts.addr_a,))
+        with EpisodeSession(pf, log_dir=out / "logs", domain=17, scope=a, node_scopes={"controller": b},
+                            prefix={"controller": hosts.prefix_b}) as s:
+            s.driver.set_controller(P)
+            rec = s.driver.run_episode(seeds, loop.to_dict(), P, name="multihost")
+            nets = {p.name: hosts.netns_of(p.popen.pid) for p in s.launcher.procs}
+            nets["driver"] = hosts.netns_of(os.getpid())
+        r = _scored(rec)
+    return {**r, "engine": _engine(loop, P, seeds), "netns": nets, **_exits(s)}
+
+
+SCENARIOS = {"multihost": multihost, "protocol": protocol, "examples": examples, "cli_external": cli_external, "realtime": realtime,
+             "tune": tune, "fault": fault}
+
+
+def main() -> int:
+    name, out = sys.argv[1], Path(sys.argv[2])
+    out.mkdir(parents=True, exist_ok=True)
+    res = SCENARIOS[name](out)
+    print("SCENARIO " + json.dumps(res, default=str), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
