@@ -4,13 +4,16 @@ It answers every measurement on /ncs/measurement with exactly one command on /nc
 with the instant it answers. The controller itself is the project's model object (a PID
 discretised by zero-order hold), so its episode scores as the in-process engine's does.
 
-    unshare -n bash -c 'ip link set lo up && \
-      (.venv/bin/ncs launch episode --external controller --params 2.598 1.33 0.049 --horizon 5 &) && \
-      ROS_DOMAIN_ID=42 .venv/bin/python examples/controller_node.py --kp 2.598 --ki 1.33 --kd 0.049'
+    unshare -n bash -c 'ip link set lo up
+      export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST RMW_IMPLEMENTATION=rmw_fastrtps_cpp
+      .venv/bin/python examples/controller_node.py --kp 2.598 --ki 1.33 --kd 0.049 & node=$!
+      .venv/bin/ncs launch episode --external controller --params 2.598 1.33 0.049 --horizon 5
+      status=$?; kill $node; wait $node; exit $status'
 """
 import argparse
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 
@@ -43,7 +46,7 @@ def main() -> None:
     rclpy.init(args=ros_args)
     try:
         rclpy.spin(MyController(a.kp, a.ki, a.kd))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C, or SIGTERM (kill)
         pass
     finally:
         rclpy.try_shutdown()

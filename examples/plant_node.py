@@ -6,11 +6,14 @@ the output at every tick on /ncs/output and then the sample y[k+1] on /ncs/senso
 the project's model object (the paper's P1 = e^{-0.2 s}/(s - 1), exact ZOH on a 1 ms grid), so
 its episode scores as the in-process engine's does.
 
-    unshare -n bash -c 'ip link set lo up && \
-      (.venv/bin/ncs launch episode --external plant --horizon 5 &) && \
-      ROS_DOMAIN_ID=42 .venv/bin/python examples/plant_node.py'
+    unshare -n bash -c 'ip link set lo up
+      export ROS_DOMAIN_ID=42 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST RMW_IMPLEMENTATION=rmw_fastrtps_cpp
+      .venv/bin/python examples/plant_node.py & node=$!
+      .venv/bin/ncs launch episode --external plant --horizon 5
+      status=$?; kill $node; wait $node; exit $status'
 """
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
@@ -60,7 +63,7 @@ def main() -> None:
     rclpy.init()
     try:
         rclpy.spin(MyPlant())
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C, or SIGTERM (kill)
         pass
     finally:
         rclpy.try_shutdown()

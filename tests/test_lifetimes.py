@@ -58,6 +58,17 @@ def node_pids(tag: str) -> dict[str, int]:
     return found
 
 
+def nodes_started(out: Path) -> bool:
+    """Every node has logged that it is up (its first log line, after its node was built)."""
+    for n in NODES:
+        try:
+            if "started: pid" not in (out / "logs" / f"{n}.log").read_text(errors="replace"):
+                return False
+        except OSError:
+            return False
+    return True
+
+
 def wait_for(cond, timeout: float, what: str):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
@@ -72,7 +83,10 @@ def start_launch(tmp_path: Path, tag: str) -> subprocess.Popen:
     """``ncs launch episode`` with a long horizon (so it is still running when signalled), in a
     private namespace; the launcher is the namespace's bash after ``exec``."""
     ncs = Path(sys.executable).with_name("ncs")
-    cmd = (f"ip link set lo up && exec {ncs} launch episode --lanes 2 --horizon 2000 "
+    # a domain of its own: Fast DDS names its shared-memory port files by port number, which the
+    # domain id sets, so runs on one domain (even in other network namespaces) share them
+    domain = 100 + int(tag[:6], 16) % 100
+    cmd = (f"ip link set lo up && exec {ncs} launch episode --lanes 2 --horizon 2000 --domain-id {domain} "
            f"--out {tmp_path / 'out'}")
     env = dict(os.environ, NCS_TEST_TAG=tag)
     return subprocess.Popen(["unshare", "-n", "bash", "-c", cmd], env=env, stdout=subprocess.PIPE,
@@ -130,6 +144,7 @@ def test_signal_to_the_launch_command_ends_every_node(tmp_path, sig, code):
     p = start_launch(tmp_path, tag)
     try:
         wait_for(lambda: len(node_pids(tag)) == len(NODES), 60, "the four node processes")
+        wait_for(lambda: nodes_started(tmp_path / "out"), 60, "every node's 'started' log line")
         ours = wait_for(lambda: shm_of(tag), 60, "the nodes' DDS participants (shared memory mapped)")
         time.sleep(1.0)  # let them discover each other
         ours |= shm_of(tag)
@@ -156,6 +171,7 @@ def test_a_node_ended_by_a_signal_is_named_and_the_rest_stopped(tmp_path, node, 
     try:
         pids = wait_for(lambda: (lambda d: d if len(d) == len(NODES) else None)(node_pids(tag)), 60,
                         "the four node processes")
+        wait_for(lambda: nodes_started(tmp_path / "out"), 60, "every node's 'started' log line")
         ours = wait_for(lambda: shm_of(tag), 60, "the nodes' DDS participants (shared memory mapped)")
         time.sleep(1.0)
         ours |= shm_of(tag)
@@ -168,6 +184,7 @@ def test_a_node_ended_by_a_signal_is_named_and_the_rest_stopped(tmp_path, node, 
     assert rc == 1, (rc, out[-2000:], err[-2000:])
     assert "Traceback" not in err, err[-3000:]
     assert f"node '{node}'" in err, err[-3000:]
+    assert f"[ncs.{node}]: started: pid {pids[node]}" in err, err[-3000:]  # the end of its log, shown
 
 
 def test_private_dir_is_created_private_and_refuses_a_file(tmp_path):

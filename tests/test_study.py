@@ -94,9 +94,14 @@ def test_study_refuses_a_bad_jobs_count(tmp_path):
 def test_quick_study_resumes_from_finished_runs(quick_study):
     out, res = quick_study
     budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6, select_seeds=4)
+    files = sorted((out / "runs").glob("*.json"))
+    assert len(files) == len(res["records"])
+    before = {f.name: (f.stat().st_ino, f.stat().st_mtime_ns) for f in files}
     again = run_study(out, budget=budget, verbose=False, only=["t1_", "t2_de-rand-1", "t2_ga", "t4_pid", "t5_lag"])
     assert [r["J_reeval"] for r in again["records"]] == [r["J_reeval"] for r in res["records"]]
-    assert again["wall_s"] < res["wall_s"]
+    # every finished run was loaded, none recomputed: its record file is the same file, unwritten
+    after = {f.name: (f.stat().st_ino, f.stat().st_mtime_ns) for f in sorted((out / "runs").glob("*.json"))}
+    assert after == before
 
 
 def test_ncs_tune_cli_end_to_end(tmp_path, capsys):

@@ -78,6 +78,9 @@ def tuner_params(a: argparse.Namespace, pf, out) -> dict:
 #: Most lanes one testbed episode carries: a lane block of the actuation topic holds lanes x
 #: block x ticks-per-period doubles (10,000 lanes, blocks of 21, 10 ticks: 17 MB a message).
 MAX_LANES = 10_000
+#: Largest relative difference between the testbed's J and the engine's that ``ncs launch episode``
+#: accepts (both compute the same arithmetic; what differs is summation order in the scoring).
+REL_TOL = 1e-9
 
 
 def cmd_launch(a: argparse.Namespace) -> int:
@@ -162,14 +165,30 @@ def _cmd_launch(a: argparse.Namespace) -> int:
         per = ", ".join(f"{n} {c}" for n, c in rec["overrun_nodes"].items()) or "none"
         print(f"overruns: {rec['overruns']} of {rec['instants']} instants (per node: {per})")
     ci = f"  95% CI [{lo:.6f}, {hi:.6f}]" if lanes > 1 else ""
-    print(f"J from the MCAP recording: {mu:.6f}{ci}   ({rec['path']})")
+    print(f"J from the MCAP recording: {mu:.6f}{ci}   ({rec['path']}; seeds {a.seed0}..{a.seed0 + lanes - 1})")
     b = simulate(loop, P, seeds)
     rel = float(np.max(np.abs(sc["J"] - b.J) / np.abs(b.J)))
     same = bool(np.array_equal(sc["counts"], b.counts))
     print(f"in-process engine, same seeds and gains {P[0].tolist()}: max relative difference in J {rel:.2e}; "
           f"packet counts {'identical' if same else 'DIFFER'}")
     print(f"exit codes: {codes}")
-    return 0 if all(c == 0 for c in codes.values()) and rel <= 1e-9 and same else 1
+    if not all(c == 0 for c in codes.values()):
+        print("ncs launch episode: a node did not exit cleanly (exit codes above)", file=sys.stderr)
+        return 1
+    if external:
+        # an outside node's arithmetic need not be the project's: the engine's J is a reference
+        yours = " and ".join(external)
+        verdict = ("the same J" if rel <= REL_TOL else
+                   "a different J: expected unless your node computes the same difference equations "
+                   "(docs/ros2.md, \"Your own node\")")
+        print(f"your {yours} against the project's model with the same seeds: {verdict}")
+        return 0
+    if rel > REL_TOL or not same:
+        print(f"ncs launch episode: the testbed disagrees with the in-process engine (relative difference "
+              f"{rel:.2e}, expected at most {REL_TOL:g}; packet counts {'identical' if same else 'differ'})",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 def cmd_replay(a: argparse.Namespace) -> int:

@@ -24,7 +24,7 @@ import time
 
 from rclpy.node import Node
 
-from ncs_ros.rosnode import lean_events, recorded_qos, spin_main, traced
+from ncs_ros.rosnode import lean_events, log_prepared, recorded_qos, spin_main, traced
 
 from .recording import RECORDED, EpisodeWriter
 
@@ -76,8 +76,10 @@ class RecorderNode(Node):
                                         req.block, req.protocol, req.loop_json)
         except (ValueError, TypeError, OSError) as exc:
             resp.success, resp.message = False, f"recorder: {exc}"
+            log_prepared(self, req, resp)
             return resp
         resp.success, resp.message = True, f"recording to {self.writer.part}"
+        log_prepared(self, req, resp)
         return resp
 
     @traced

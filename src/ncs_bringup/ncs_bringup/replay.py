@@ -125,7 +125,8 @@ def replay(path: str | Path, rate: float = 0.0, ns_prefix: str = "", wait_subscr
             raise RecordingError(rec.path, "only the testbed's topics and types",
                                  f"channel {t!r} of type {typ!r}")
     order = sorted((lt, n, t, data) for t, msgs in rec.messages.items() for lt, n, data in msgs)
-    rclpy.init()
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)  # the command's SIGINT/SIGTERM handling stays
     node = Node("ncs_replay")
     pubs = {}
     try:

@@ -20,7 +20,7 @@ from rclpy.node import Node
 
 from ncs_ros import blocks, topics
 from ncs_ros.params import Param, Parameters, per_lane
-from ncs_ros.rosnode import lean_events, qos, recorded_qos, spin_main, traced
+from ncs_ros.rosnode import lean_events, log_prepared, qos, recorded_qos, spin_main, traced, wait_matched
 from ncs_ros.stamps import period_ns
 
 from .fopid import FOPID, GAIN_BOUNDS, ORDER_BOUNDS, ControllerBank, OustaloupOptions
@@ -118,10 +118,14 @@ class ControllerNode(Node):
             grid = loop.get("grid", {})   # the episode's length, for the busy check
             if grid:
                 self.K = int(round(grid["T"] / grid["Ts"]))
-            resp.success, resp.message = True, f"controller: {lanes} lanes"
+            names = topics.topics(req.protocol)
+            why = wait_matched(self, {names["command"]: self.cmd_lanes if req.protocol == "lanes" else self.cmd})
+            resp.success = why is None
+            resp.message = f"controller: {lanes} lanes" if why is None else f"controller: {why}"
         except (ValueError, TypeError, KeyError) as exc:
             self.bank = None
             resp.success, resp.message = False, f"controller: {exc}"
+        log_prepared(self, req, resp)
         return resp
 
     @traced

@@ -63,6 +63,14 @@ def die_with_parent(parent: int | None = None, sig: int = signal.SIGTERM) -> boo
     return True
 
 
+def die_with_launcher(variable: str = "NCS_PARENT_PID") -> bool:
+    """:func:`die_with_parent` for a process started by the project's launcher, which names
+    itself in the environment variable ``variable``; nothing where the variable is not set (a
+    node started by hand). Returns whether the request was made."""
+    pid = os.environ.get(variable, "")
+    return die_with_parent(int(pid)) if pid.isdigit() else False
+
+
 def private_dir(path: str | os.PathLike) -> Path:
     """Create ``path`` (and its parents) if needed, mode ``0700``, and check that it is a folder
     of this user that nobody else can write to.

@@ -60,7 +60,8 @@ def _simulate(a: argparse.Namespace, loop) -> int:
     s = b.summary()
     mu, lo, hi = mean_ci(b.J)
     print(f"plant {loop.plant.name or 'custom'}  params {a.params}  seeds {a.seed0}..{a.seed0 + a.seeds - 1}")
-    print(f"J = {mu:.4f}   95% CI [{lo:.4f}, {hi:.4f}]   (ITAE {s['ITAE']:.4f}, ISCO {s['ISCO']:.4f}; "
+    ci = f"   95% CI [{lo:.4f}, {hi:.4f}]" if len(b) > 1 else "   (one seed: no CI)"
+    print(f"J = {mu:.4f}{ci}   (ITAE {s['ITAE']:.4f}, ISCO {s['ISCO']:.4f}; "
           f"{s['diverged']} of {len(b)} diverged)")
     for p, name in (("sc", "sensor->controller"), ("ca", "controller->actuator")):
         c = s[f"{p}_counts"]

@@ -234,6 +234,8 @@ class LoopRelayNode(Node):
             wall = time.monotonic() - ep.t_wall0
             path = await self._close_recording(gh, ep)
             res.success, res.message, res.recording = True, "episode complete", path
+            self.get_logger().info(f"episode {ep.number} complete: {ep.net.K} instants in {wall:.2f} s wall, "
+                                   f"recorded to {path}")
             self._fill(res, ep, wall)
             gh.succeed()
         except (EpisodeFailed, ValueError, TypeError) as exc:

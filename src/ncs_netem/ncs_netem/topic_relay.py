@@ -12,7 +12,7 @@ Per path counts go to ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) eve
         -p delays:="['uniform:0:0.1']" -p drops:=0.1     # quoted: rcl's YAML parser refuses a bare a:b in a list
     ncs netem relay --path /chatter /chatter_net --delay uniform:0:0.1 --drop 0.1   # the same
 
-The user's reference: ``docs/netem_topics.md`` ("Impairing your own topics").
+The user's reference: ``docs/ros2.md`` ("Impairing your own topics").
 """
 from __future__ import annotations
 

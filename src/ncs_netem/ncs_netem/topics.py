@@ -2,7 +2,7 @@
 
 Plain Python, no rclpy: :mod:`ncs_netem.topic_relay` is the node that moves the bytes.
 
-Rules (written once here; ``docs/netem_topics.md``, "Impairing your own topics", repeats them):
+Rules (written once here; ``docs/ros2.md``, "Impairing your own topics", repeats them):
 
 * A path relays one input topic to one output topic. Message ``i`` of a path (the ``i``-th the
   relay takes, counted from 0) has the fate of packet ``i`` of a loop path with the same seed,

@@ -24,7 +24,7 @@ from ncs_core import TimeGrid
 from ncs_core.errors import NCSValueError
 from ncs_ros import blocks, topics
 from ncs_ros.params import Param, Parameters
-from ncs_ros.rosnode import lean_events, qos, recorded_qos, spin_main, traced
+from ncs_ros.rosnode import lean_events, log_prepared, qos, recorded_qos, spin_main, traced, wait_matched
 from ncs_ros.stamps import instant_of, period_ns, time_msg
 
 from .discrete import DiscretePlant
@@ -109,9 +109,15 @@ class PlantNode(Node):
             self.L, self.B, self.lanes_protocol = max(len(req.seeds), 1), B, req.protocol == "lanes"
             self.episode = int(req.episode)
             self.sim = None
-            resp.success, resp.message = True, f"plant: {self.L} lanes, block {B}"
+            names = topics.topics(req.protocol)
+            pubs = ({names["sensor"]: self.sensor_lanes, names["output"]: self.output_lanes} if self.lanes_protocol
+                    else {names["sensor"]: self.sensor, names["output"]: self.output})
+            why = wait_matched(self, pubs)
+            resp.success = why is None
+            resp.message = f"plant: {self.L} lanes, block {B}" if why is None else f"plant: {why}"
         except (ValueError, TypeError) as exc:
             resp.success, resp.message = False, f"plant: {exc}"
+        log_prepared(self, req, resp)
         return resp
 
     def on_reset(self, _req, resp):

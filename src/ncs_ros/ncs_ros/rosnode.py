@@ -102,16 +102,15 @@ def make_executor(events: bool = False, name: str = ""):
     return SingleThreadedExecutor()
 
 
-#: Set by SIGTERM. The handler also raises KeyboardInterrupt to leave a blocking wait at once,
-#: but an exception raised while a ``__del__`` runs (rclpy's ``Future.__del__`` during garbage
-#: collection, seen in a recorder) is printed and dropped by Python, so the spin loop checks this
-#: flag too and stops at its next wake-up (at most 0.2 s later).
+#: Set by SIGTERM or SIGINT; the spin loop checks it at every wake-up (at most 0.2 s apart, and a steady
+#: 0.1 s timer wakes the executor) and stops cleanly. The handler raises nothing: an exception
+#: raised inside a callback is caught and logged as FATAL by the executor (the EventsExecutor
+#: does so for every timer), and one raised while a ``__del__`` runs is dropped by Python.
 _STOP = threading.Event()
 
 
 def _interrupt(*_a) -> None:
     _STOP.set()
-    raise KeyboardInterrupt  # leaves the spin loop through the clean-stop path
 
 
 def _spin(node, executor) -> None:
@@ -124,20 +123,51 @@ def _spin(node, executor) -> None:
         executor.remove_node(node)
 
 
+def wait_matched(node, pubs: dict, timeout: float = 20.0) -> str | None:
+    """Block until every publisher in ``pubs`` (topic -> publisher) is matched to every subscriber
+    the graph shows for its topic, and to at least one; ``None`` then, else after ``timeout``
+    seconds what is still unmatched.
+
+    A reliable, volatile writer delivers only to readers it has matched when it writes: a sample
+    published before the recorder's reader is matched on the writer's side is never recorded
+    (seen under load and between hosts: the recorder then waited for messages that never came).
+    The check is on the writer's side, where it counts."""
+    import time
+    t_end = time.monotonic() + timeout
+    while True:
+        short = [f"{t} ({p.get_subscription_count()} of {max(1, node.count_subscribers(t))} subscribers)"
+                 for t, p in pubs.items() if p.get_subscription_count() < max(1, node.count_subscribers(t))]
+        if not short:
+            return None
+        if time.monotonic() >= t_end:
+            return f"publishers not matched to their subscribers after {timeout:g} s: " + ", ".join(short)
+        time.sleep(0.01)
+
+
+def log_prepared(node, req, resp) -> None:
+    """One log line per ``~/prepare`` answer (the node's log is what the launcher shows when the
+    node fails): the episode and what the node made of it, or why it refused."""
+    line = f"episode {req.episode} ({req.protocol}, {len(req.seeds)} lanes, block {req.block}): {resp.message}"
+    (node.get_logger().info if resp.success else node.get_logger().error)(line)
+
+
 def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
     """Init rclpy, spin the node until shutdown or SIGTERM/SIGINT, exit 0 on a clean stop."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from ncs_core.process import die_with_parent
-    if os.environ.get("NCS_PARENT_PID", "").isdigit():  # started by the launcher: end with it, however
-        die_with_parent(int(os.environ["NCS_PARENT_PID"]))  # it ends (SIGTERM to us, a clean stop)
+    from ncs_core.process import die_with_launcher
+    from rclpy.signals import SignalHandlerOptions
+    die_with_launcher()  # started by the launcher: end with it, however it ends (SIGTERM: a clean stop)
+    # SIGINT and SIGTERM only set the stop flag, from the first instant on (rclpy's own handlers
+    # are not installed: one arriving while the node is being built killed it with no log line)
     signal.signal(signal.SIGTERM, _interrupt)
-    rclpy.init(args=args)
+    signal.signal(signal.SIGINT, _interrupt)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     code = 0
     try:
         node = make_node()
-        signal.signal(signal.SIGTERM, _interrupt)
+        node.get_logger().info(f"started: pid {os.getpid()}, ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}")
         import faulthandler  # SIGUSR1: every thread's Python stack to stderr (the launcher asks
         faulthandler.register(signal.SIGUSR1, all_threads=True)  # a node that does not stop)
         from rclpy.clock import Clock, ClockType
@@ -164,6 +194,7 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
     finally:
         try:
             if node is not None:
+                node.get_logger().info(f"stopping ({'on a signal' if _STOP.is_set() else 'shutdown'}), exit code {code}")
                 node.destroy_node()
             rclpy.try_shutdown()
         except (Exception, KeyboardInterrupt) as exc:  # a stop that interrupted rclpy mid-call

@@ -48,24 +48,8 @@ def _worker_init(parent: int) -> None:
     # worker does not print its own KeyboardInterrupt traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     numba.set_num_threads(1)
-    _die_with_parent(parent)
-
-
-def _die_with_parent(parent: int) -> None:
-    """On Linux, ask the kernel to send this worker SIGTERM when the parent process dies, so that a
-    run killed with SIGTERM or SIGKILL leaves no orphaned worker behind (finished results are
-    written atomically by the parent, so a resumed run reuses them and redoes the rest)."""
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-    import signal
-    PR_SET_PDEATHSIG = 1
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-    except (OSError, AttributeError):  # no prctl: the worker then ends when it next hears the pool
-        return
-    if os.getppid() != parent:  # the parent died before the request was made
-        os.kill(os.getpid(), signal.SIGTERM)
+    from ncs_core.process import die_with_parent
+    die_with_parent(parent)  # a killed run leaves no orphaned worker (results are written by the parent)
 
 
 def _single_threaded(fn: Callable, args: tuple) -> Any:

@@ -97,6 +97,8 @@ class TunerNode(Node):
 def main(args=None) -> int:
     import rclpy
     import sys
+    from ncs_core.process import die_with_launcher
+    die_with_launcher()  # a killed `ncs launch tune` takes the tuner with it (it never writes on alone)
     rclpy.init(args=args)
     node = TunerNode()
     code = 0
