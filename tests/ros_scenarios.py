@@ -250,12 +250,22 @@ def realtime(out: Path) -> dict:
 def tune(out: Path) -> dict:
     """``ncs launch tune`` end to end on a tiny budget."""
     p = _ncs("tune", "--controller", "pid", "--generations", "2", "--population", "4", "--repeats", "1",
-             "--reeval-seeds", "2", "--horizon", "1", "--out", str(out / "tune"), "--domain-id", "15")
+             "--reeval-seeds", "2", "--horizon", "1", "--bounds", "0", "5", "0", "3", "0", "1",
+             "--out", str(out / "tune"), "--domain-id", "15")
     text, _ = p.communicate(timeout=600)
     res = {"lines": text.splitlines()[-20:], "exit": p.returncode}
     f = out / "tune" / "result.json"
     res["result"] = json.loads(f.read_text()) if f.exists() else None
     return res
+
+
+def tune_diverged(out: Path) -> dict:
+    """``ncs launch tune`` whose budget finds nothing that stabilises P1 (default bounds, 2 x 4)."""
+    p = _ncs("tune", "--controller", "pid", "--generations", "2", "--population", "4", "--repeats", "1",
+             "--reeval-seeds", "2", "--horizon", "1", "--out", str(out / "tune"), "--domain-id", "16")
+    text, _ = p.communicate(timeout=600)
+    return {"lines": text.splitlines()[-20:], "exit": p.returncode,
+            "result_written": (out / "tune" / "result.json").exists()}
 
 
 def fault(out: Path) -> dict:
@@ -309,7 +319,7 @@ def multihost(out: Path) -> dict:
 
 
 SCENARIOS = {"multihost": multihost, "protocol": protocol, "examples": examples, "cli_external": cli_external, "realtime": realtime,
-             "tune": tune, "fault": fault}
+             "tune": tune, "tune_diverged": tune_diverged, "fault": fault}
 
 
 def main() -> int:

@@ -194,6 +194,16 @@ def test_launch_tune_runs(tmp_path):
 
 
 @needs_netns
+def test_launch_tune_that_finds_no_stabilising_controller_says_so_and_exits_1(tmp_path):
+    r = run_scenario("tune_diverged", tmp_path, timeout=600)
+    assert r["exit"] == 1, r["lines"]
+    assert any(ln.startswith("ncs launch tune: no stabilising controller found: the best candidate")
+               and ">= the divergence penalty 100000" in ln for ln in r["lines"]), r["lines"]
+    assert not any(ln.startswith("tuner: best") for ln in r["lines"]), r["lines"]
+    assert r["result_written"]  # the run's record is kept (it resumes, or shows what was tried)
+
+
+@needs_netns
 def test_killed_controller_is_reported_and_the_rest_stopped(tmp_path):
     r = run_scenario("fault", tmp_path)
     assert r["error"] == {"node": "controller", "code": -9}

@@ -68,11 +68,16 @@ def _block(text: str) -> int | str:
 
 
 def tuner_params(a: argparse.Namespace, pf, out) -> dict:
+    if a.bounds and (len(a.bounds) % 2 or len(a.bounds) // 2 != (3 if a.controller == "pid" else 5)):
+        from ncs_core.errors import NCSUsageError
+        raise NCSUsageError("--bounds", f"{3 if a.controller == 'pid' else 5} LO HI pairs for a {a.controller} "
+                                        "controller", f"{len(a.bounds)} numbers")
     """The tuner node's parameters for ``ncs launch tune`` (its ``block``: 0 = auto)."""
     block = _block(a.block or ("1" if a.real_time_factor > 0 else "auto"))
     return {"params_file": str(pf), "controller": a.controller, "algorithm": a.algorithm,
             "generations": a.generations, "population": a.population, "repeats": a.repeats, "seed": a.seed0,
-            "reeval_seeds": a.reeval_seeds, "out_dir": str(out), "block": 0 if block == "auto" else block}
+            "reeval_seeds": a.reeval_seeds, "out_dir": str(out), "block": 0 if block == "auto" else block,
+            **({"bounds": [float(x) for x in a.bounds]} if a.bounds else {})}
 
 
 #: Most lanes one testbed episode carries: a lane block of the actuation topic holds lanes x
@@ -133,12 +138,18 @@ def _cmd_launch(a: argparse.Namespace) -> int:
                     L.check(allow_exit=("tuner",))
                     time.sleep(0.2)
                 code = tuner.popen.returncode
-                if code != 0:
+                if code not in (0, 3):  # 3: ran to the end and found no stabilising controller
                     raise NodeFailed("tuner", code, tuner.tail())
         except NodeFailed as exc:
             print(f"ncs launch tune: {exc}", file=sys.stderr)
             return 1
-        print(Path(out / "logs" / "tuner.log").read_text().splitlines()[-1])
+        said = [ln for ln in (out / "logs" / "tuner.log").read_text(errors="replace").splitlines()
+                if ln.startswith("tuner: ")]
+        if code == 3:
+            print(f"ncs launch tune: {said[-1][len('tuner: '):] if said else 'no stabilising controller found'}",
+                  file=sys.stderr)
+            return 1
+        print(said[-1] if said else "tuner: finished")
         print(f"exit codes: {L.exit_codes}; result: {out / 'result.json'}")
         return 0 if all(c == 0 for c in L.exit_codes.values()) else 1
     try:
@@ -230,6 +241,9 @@ def register(sub) -> None:
     p.add_argument("--population", type=int, default=6)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--reeval-seeds", type=int, default=10)
+    p.add_argument("--bounds", type=float, nargs="+", metavar="LO HI",
+                   help="tune: search bounds, one LO HI pair per parameter (Kp Ki Kd [lambda mu]); "
+                        "default the tuner's (ncs tune --help)")
     p.add_argument("--block", help="sampling periods per message: a number, or 'auto' for as many as the "
                                    "plant's dead time allows (default: 1 for an episode, auto for tune)")
     p.add_argument("--out", default="out/launch")

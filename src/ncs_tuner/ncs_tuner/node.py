@@ -91,7 +91,13 @@ class TunerNode(Node):
         from ncs_core.fileio import dump_json
         dump_json(out / "result.json", {"runtime": "ros2", **rep.to_dict()})  # atomic, fsync'd, strict JSON
         mu, lo, hi = rep.J()
+        if mu >= loop.cost.penalty:  # J >= penalty: it diverged (ncs_engine.cost); not a tuned controller
+            print(f"tuner: no stabilising controller found: the best candidate {rep.x.tolist()} diverged on its "
+                  f"re-evaluation seeds (J {mu:.4f} >= the divergence penalty {loop.cost.penalty:g}); try more "
+                  f"generations, a larger population or other bounds", flush=True)
+            return False
         print(f"tuner: best {rep.x.tolist()}  J {mu:.4f} [{lo:.4f}, {hi:.4f}]", flush=True)
+        return True
 
 
 def main(args=None) -> int:
@@ -103,7 +109,8 @@ def main(args=None) -> int:
     node = TunerNode()
     code = 0
     try:
-        node.run()
+        if not node.run():
+            code = 3  # ran to the end, found nothing that stabilises the loop
     except KeyboardInterrupt:
         code = 130
     except Exception as exc:
