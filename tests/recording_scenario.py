@@ -55,15 +55,18 @@ def main(src: str, out: str) -> int:
         heard: list = []
         node.create_subscription(msg_class(RECORDED["/ncs/command"]), "/ncs/command", lambda m: heard.append(m.value),
                                  recorded_qos())
-        t_end = time.monotonic() + 30
+        t_end = time.monotonic() + 120  # the recorder's start (imports, DDS) on a loaded machine
         while time.monotonic() < t_end and not (prep.service_is_ready() and close.service_is_ready()
                                                 and all(p.get_subscription_count() for p in pubs.values())):
             rclpy.spin_once(node, timeout_sec=0.1)
         res["ready"] = prep.service_is_ready() and all(p.get_subscription_count() for p in pubs.values())
 
-        def call(client, req, timeout=30.0):
+        def call(client, req, timeout=60.0):
             fut = client.call_async(req)
             rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
+            if fut.result() is None:
+                raise SystemExit(f"no answer from {client.srv_name} within {timeout:g} s "
+                                 f"(ready at start: {res.get('ready')})")
             return fut.result()
 
         def prepare(episode, loop):

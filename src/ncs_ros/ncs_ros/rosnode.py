@@ -148,7 +148,11 @@ def log_prepared(node, req, resp) -> None:
     """One log line per ``~/prepare`` answer (the node's log is what the launcher shows when the
     node fails): the episode and what the node made of it, or why it refused."""
     line = f"episode {req.episode} ({req.protocol}, {len(req.seeds)} lanes, block {req.block}): {resp.message}"
-    (node.get_logger().info if resp.success else node.get_logger().error)(line)
+    # two call sites: rclpy refuses one call site that logs at two severities
+    if resp.success:
+        node.get_logger().info(line)
+    else:
+        node.get_logger().error(line)
 
 
 def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
