@@ -15,7 +15,6 @@ Plain process plumbing, used by the testbed's launcher and nodes and by the stud
 """
 from __future__ import annotations
 
-import errno
 import os
 import signal
 import socket
@@ -161,9 +160,8 @@ def clean_shm(before: set[str], root: Path = SHM) -> list[str]:
         try:
             os.unlink(root / name)
             removed.append(name)
-        except OSError as exc:
-            if exc.errno != errno.ENOENT:
-                continue
+        except OSError:  # gone meanwhile, or not ours to remove: left as it is
+            pass
     return removed
 
 
