@@ -3,19 +3,21 @@
     .venv/bin/python bench/bench_ros.py [--horizon 40] [--lanes 100] [--with-block-1]
 
 Runs inside a private network namespace it creates (``unshare -n``; DDS cannot leave it). P1 over
-the paper's network, Ts = 0.01 s, recorded to MCAP and scored from it. Two cases:
+the paper's network, Ts = 0.01 s, recorded to MCAP and scored from it. Cases:
 
 * the bring-your-own-node mode: one lane, one sampling period per message (the single-lane
-  protocol, ``/ncs/sensor`` ... ``/ncs/output``), T = 40 s = 4000 periods; with a breakdown of
-  where a period goes, from the nodes' callback traces (``NCS_TRACE``): the relay's two
-  callbacks, the controller's and the plant's, and the four hops between them (a publish and the
-  next node's wake-up);
-* the floor of a hop: two bare rclpy processes bouncing one message (the same DDS settings);
+  protocol, ``/ncs/sensor`` ... ``/ncs/output``), T = 40 s = 4000 periods, with the relay running
+  ahead where the packet fates allow (``run_ahead``, the default), then the same episode in
+  lock-step (``run_ahead`` false); for each a breakdown from the nodes' callback traces
+  (``NCS_TRACE``): the relay's two callbacks, the controller's and the plant's, and, in
+  lock-step, the four hops between them (a publish and the next node's wake-up);
 * one tuning generation: ``--lanes`` lanes (20 candidates x 5 repeats) with as many periods per
   message as the plant's dead time allows (the lanes protocol, blocks of 21 for P1); with
-  ``--with-block-1`` also with one period per message.
+  ``--with-block-1`` also with one period per message;
+* the floor of a hop: two bare rclpy processes bouncing one message (the same DDS settings).
 
-The in-process engine runs the same lanes; J and packet counts are compared.
+Every case also reports the CPU time per period of each node process (all its threads, from
+``/proc``). The in-process engine runs the same lanes; J and packet counts are compared.
 """
 from __future__ import annotations
 
@@ -43,11 +45,14 @@ def _traces(folder: Path) -> dict:
     return out
 
 
-def breakdown(folder: Path, K: int) -> dict:
-    """Mean and median milliseconds per period in each callback and each hop of the single-lane lock-step:
-    relay(sensor k) -> controller(k) -> relay(command k) -> plant(k) -> relay(sensor k+1)."""
+def breakdown(folder: Path, K: int, t0_ns: int = 0, t1_ns: int = 2**63 - 1) -> dict:
+    """Where a single-lane period goes, from the callbacks traced between ``t0_ns`` and ``t1_ns``:
+    mean and median milliseconds of each callback, and, for the lock-step's order
+    relay(sensor k) -> controller(k) -> relay(command k) -> plant(k) -> relay(sensor k+1), the four
+    hops (a publish to the next node's callback; meaningful only in the lock-step, where the
+    callbacks and hops add up to the period)."""
     import numpy as np
-    tr = _traces(folder)
+    tr = {k: [c for c in v if t0_ns <= c[0] <= t1_ns] for k, v in _traces(folder).items()}
     try:
         s = np.array(tr[CALLBACKS["relay_sensor"]][:K + 1], dtype=np.int64)
         c = np.array(tr[CALLBACKS["controller"]][:K], dtype=np.int64)
@@ -58,19 +63,29 @@ def breakdown(folder: Path, K: int) -> dict:
     if not (len(s) == K + 1 and len(c) == len(r) == len(p) == K):
         return {"error": f"traces of {len(s)}, {len(c)}, {len(r)}, {len(p)} calls, expected {K + 1}, {K}, {K}, {K}"}
     parts = {
-        "relay: sensor -> measurement": s[:K, 1] - s[:K, 0],
+        "relay: on_sensor": s[:K, 1] - s[:K, 0],
         "hop relay -> controller": c[:, 0] - s[:K, 1],
-        "controller: measurement -> command": c[:, 1] - c[:, 0],
+        "controller: on_measurement": c[:, 1] - c[:, 0],
         "hop controller -> relay": r[:, 0] - c[:, 1],
-        "relay: command -> actuation": r[:, 1] - r[:, 0],
+        "relay: on_command": r[:, 1] - r[:, 0],
         "hop relay -> plant": p[:, 0] - r[:, 1],
-        "plant: actuation -> output, sensor": p[:, 1] - p[:, 0],
+        "plant: on_actuation": p[:, 1] - p[:, 0],
         "hop plant -> relay": s[1:, 0] - p[:, 1],
     }
     ms = {k: [float(np.mean(v)) / 1e6, float(np.median(v)) / 1e6] for k, v in parts.items()}
     per = s[1:, 0] - s[:K, 0]
     ms["period"] = [float(np.mean(per)) / 1e6, float(np.median(per)) / 1e6]
+    # how far the plant ran behind the controller: periods between the controller's answer to
+    # measurement k and the plant's actuation k callback (> 0: they overlapped)
+    ms["plant behind controller [periods]"] = [float(np.mean(np.searchsorted(c[:, 0], p[:, 0]) - np.arange(K))),
+                                               float(np.median(np.searchsorted(c[:, 0], p[:, 0]) - np.arange(K)))]
     return ms
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (every thread) so far."""
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def pingpong(role: str, n: int = 2000) -> None:
@@ -143,18 +158,32 @@ def inner(lanes: int, horizon: float, with_block_1: bool) -> dict:
     os.environ["NCS_TRACE"] = str(trace)   # the nodes log their callbacks' entry and exit
     pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
     res: dict = {"auto_block": episode_block(loop.to_dict(), "auto")[0], "K": loop.grid.n_samples}
-    cases = [("single", 1, 1), ("generation_auto", lanes, "auto")] + ([("generation_1", lanes, 1)] if with_block_1 else [])
+    cases = [("single", 1, 1, True), ("single_lock_step", 1, 1, False), ("generation_auto", lanes, "auto", True)] + \
+        ([("generation_1", lanes, 1, True)] if with_block_1 else [])
     with EpisodeSession(pf, log_dir=out / "logs") as s:
-        for label, n, block in cases:
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+        relay = AsyncParameterClient(s.node, "/ncs/netem")
+        s.driver.spin_until(relay.services_are_ready, 60.0, "the relay's parameter services")
+        pids = {p.name: p.popen.pid for p in s.launcher.procs}
+        for label, n, block, ahead in cases:
+            fut = relay.set_parameters([Parameter("run_ahead", Parameter.Type.BOOL, ahead)])
+            s.driver.spin_until(fut.done, 30.0, "the relay's set_parameters")
             t0 = time.perf_counter()
             s.driver.set_controller(P[:n])
+            cpu0 = {k: _cpu_s(v) for k, v in pids.items()}
+            t0_ns = time.monotonic_ns()
             rec = s.driver.run_episode(seeds[:n], loop.to_dict(), P[:n], name=label, block=block)
+            t1_ns = time.monotonic_ns()
+            cpu = {k: (_cpu_s(v) - cpu0[k]) / res["K"] * 1e3 for k, v in pids.items()}
             t1 = time.perf_counter()
             sc = score(rec["path"])
             res[label] = {"wall_s": time.perf_counter() - t0, "episode_s": rec["wall_s"], "score_s": time.perf_counter() - t1,
-                          "J": sc["J"].tolist(), "counts": sc["counts"].tolist()}
+                          "J": sc["J"].tolist(), "counts": sc["counts"].tolist(), "cpu_ms_per_period": cpu,
+                          "span_ns": [t0_ns, t1_ns]}
     res["exit_codes"] = s.launcher.exit_codes
-    res["breakdown"] = breakdown(trace, loop.grid.n_samples)
+    for label in ("single", "single_lock_step"):
+        res[label]["breakdown"] = breakdown(trace, loop.grid.n_samples, *res[label].pop("span_ns"))
     res["pingpong_ms"] = _pingpong_ms()
     simulate(loop, P[:2], seeds[:2])       # compile / warm up
     for label, n in (("engine", lanes), ("engine_single", 1)):
@@ -196,6 +225,7 @@ def main() -> None:
     print(f"{'case':44s} {'episode s':>9s} {'+score s':>8s} {'engine s':>9s} {'DDS/engine':>10s} {'x real time':>11s} "
           f"{'max rel. J diff':>15s} {'counts':>6s}")
     rows = [("single", "1 lane, 1 period per message (single-lane)", "engine_single_s"),
+            ("single_lock_step", "  the same, lock-step (run_ahead false)", "engine_single_s"),
             ("generation_auto", f"{a.lanes} lanes, {B} periods per message (lanes)", "engine_s"),
             ("generation_1", f"{a.lanes} lanes, 1 period per message (lanes)", "engine_s")]
     for key, label, eng in rows:
@@ -206,17 +236,27 @@ def main() -> None:
               f"{g['episode_s'] / res[eng]:9.0f}x {a.horizon / g['episode_s']:10.1f}x {g['max_rel_diff']:15.1e} "
               f"{'same' if g['counts_equal'] else 'DIFFER':>6s}")
     print("goals: single-lane 4000 periods <= 4 s; 100-lane generation with blocks <= 3 s")
-    bd = res["breakdown"]
-    if "error" in bd:
-        print(f"breakdown: {bd['error']}")
-        return
-    print("where a single-lane period goes (ms, from the nodes' callback traces; the means add up to the period):")
-    print(f"  {'':40s} {'mean':>7s} {'median':>7s}")
-    for k, (mean, med) in bd.items():
-        print(f"  {k:40s} {mean:7.3f} {med:7.3f}")
+    print("CPU per period (ms, every thread of each process, over the episode):")
+    for key, label, _ in rows[:3]:
+        if key in res:
+            c = res[key]["cpu_ms_per_period"]
+            print(f"  {label.strip():42s} " + ", ".join(f"{k} {v:.2f}" for k, v in c.items())
+                  + f"; total {sum(c.values()):.2f}")
+    for key in ("single", "single_lock_step"):
+        bd = res[key]["breakdown"]
+        if "error" in bd:
+            print(f"breakdown of {key}: {bd['error']}")
+            continue
+        print(f"where a single-lane period goes, {'run ahead' if key == 'single' else 'lock-step'} "
+              "(ms, from the nodes' callback traces; in the lock-step the means add up to the period):")
+        print(f"  {'':40s} {'mean':>7s} {'median':>7s}")
+        for k, (mean, med) in bd.items():
+            if key == "single" and k.startswith("hop"):
+                continue                  # running ahead, a callback does not wait for the one before
+            print(f"  {k:40s} {mean:7.3f} {med:7.3f}")
     if res.get("pingpong_ms") is not None:
         print(f"floor, in the same run: two bare rclpy processes bounce one Sample in {res['pingpong_ms']:.3f} ms "
-              f"(two hops; a period has four)")
+              f"(two hops; a lock-step period has four)")
 
 
 if __name__ == "__main__":

@@ -31,8 +31,8 @@ def scipy_run(generations: int, repeats: int) -> tuple[float, int]:
     import multiprocessing as mp
     t0 = time.perf_counter()
     p = TuningProblem(LoopSpec.paper("P1"), "fopid", repeats=repeats)
-    # workers=2 as scipy does it (a pool of two processes), started with "spawn": numba's OpenMP
-    # threads make fork() unsafe
+    # workers=2 as scipy does it (a pool of two processes), started with "spawn": the parent's
+    # kernel threads make fork() unsafe
     with mp.get_context("spawn").Pool(2) as pool:
         r = differential_evolution(_Objective(p), p.bounds, strategy="rand1bin", maxiter=generations,
                                    popsize=4, mutation=0.85, recombination=0.5, polish=False, rng=0,
@@ -48,8 +48,8 @@ class _Objective:
         self.calls = 0
 
     def __call__(self, x):
-        import numba
-        numba.set_num_threads(1)
+        from ncs_engine import kernel
+        kernel.set_threads(1)
         self.calls += 1
         seed = int(np.random.SeedSequence([int(x.view(np.uint64).sum() % 2**62)]).generate_state(1)[0] >> 2)
         f, _ = self.p.evaluate(x[None, :], seed)
@@ -60,11 +60,8 @@ def engine_rate(repeat: int = 3) -> float:
     """The machine's pace: P1 PID episodes/s of the engine on one thread (400 distinct seeds, best
     of ``repeat``). Printed before and after the study, so that wall times of runs made on a busier
     or quieter shared machine can be compared."""
-    import numba
-
-    from ncs_engine import LoopSpec, simulate
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)
+    from ncs_engine import LoopSpec, kernel, simulate
+    threads = kernel.set_threads(1)
     loop, seeds = LoopSpec.paper("P1"), np.arange(400)
     simulate(loop, [2.6, 1.33, 0.049], seeds[:16], full_metrics=False)
     best = np.inf
@@ -72,7 +69,7 @@ def engine_rate(repeat: int = 3) -> float:
         t0 = time.perf_counter()
         simulate(loop, [2.6, 1.33, 0.049], seeds, full_metrics=False)
         best = min(best, time.perf_counter() - t0)
-    numba.set_num_threads(threads)
+    kernel.set_threads(threads)
     return seeds.size / best
 
 

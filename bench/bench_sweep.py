@@ -32,11 +32,8 @@ PID = (2.598099, 1.329863, 0.049072)
 
 def engine_rate() -> float:
     """P1 PID episodes/s of the engine on one thread in this process (400 seeds, best of 3)."""
-    import numba
-
-    from ncs_engine import LoopSpec, simulate
-    n0 = numba.get_num_threads()
-    numba.set_num_threads(1)
+    from ncs_engine import LoopSpec, kernel, simulate
+    n0 = kernel.set_threads(1)
     try:
         best = 0.0
         for k in range(3):
@@ -45,7 +42,7 @@ def engine_rate() -> float:
             best = max(best, 400 / (time.perf_counter() - t0))
         return best
     finally:
-        numba.set_num_threads(n0)
+        kernel.set_threads(n0)
 
 
 def _empty(i: int) -> int:
@@ -54,10 +51,9 @@ def _empty(i: int) -> int:
 
 def _timed(cells: list) -> float:
     """Seconds that ``run_cells(cells)`` takes where it runs (after a warm-up on two of them)."""
-    import numba
-
+    from ncs_engine import kernel
     from ncs_tuner.sweep import run_cells
-    numba.set_num_threads(1)
+    kernel.set_threads(1)
     run_cells(cells[:2])
     t0 = time.perf_counter()
     run_cells(cells)

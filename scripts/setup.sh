@@ -49,9 +49,13 @@ if ! { [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x "$venv/bin/ncs
   step "installing the pinned requirements" "${pip[@]}" -r requirements.txt -r requirements-build.txt
   pkgs=()
   for d in src/*/; do
-    [ -f "$d/setup.py" ] && pkgs+=(-e "$d")
+    [ -f "$d/setup.py" ] && [ "$d" != src/ncs_cli/ ] && pkgs+=(-e "$d")
   done
   step "installing the packages under src/ (editable)" "${pip[@]}" --no-deps "${pkgs[@]}"
+  # the `ncs` command (ncs_cli) last, in its own call: re-installing a package that held the
+  # script before (ncs_engine, up to its move) must not remove it after ncs_cli wrote it
+  step "installing the ncs command (src/ncs_cli, editable)" "${pip[@]}" --no-deps -e src/ncs_cli/
+  [ -x "$venv/bin/ncs" ] || fail "no $venv/bin/ncs after installing src/ncs_cli"
   echo "$want" > "$stamp"
   rm -f "$venv/.ncs-data-stamp"
 fi
@@ -69,6 +73,12 @@ if ! { [ -f "$dstamp" ] && [ "$(cat "$dstamp")" = "$dwant" ]; }; then
   done
   echo "$dwant" > "$dstamp"
 fi
+
+# 1b. The engine's C kernel --------------------------------------------------------------------
+# built here, so that the first run compiles nothing; it is named by a digest of its sources,
+# flags and compiler, so a changed source is rebuilt by the next run with nothing to run by hand
+command -v "${CC:-cc}" >/dev/null || fail "no C compiler ('${CC:-cc}'): the engine's kernel is C; install gcc"
+step "building the engine's C kernel" "$venv/bin/python" -m ncs_engine.build
 
 # 2. The interface package (ament_cmake + rosidl) -------------------------------------------
 istamp="$venv/.ncs-interfaces-stamp"

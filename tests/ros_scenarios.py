@@ -207,7 +207,7 @@ def examples(out: Path) -> dict:
 # ---- the command line ---------------------------------------------------------------------------
 
 def _ncs(*args, env=None, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ncs_engine.cli", "launch", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "ncs_cli", "launch", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env, **kw)
 
 

@@ -6,8 +6,9 @@ import pytest
 
 from ncs_core.errors import NCSValueError
 from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, TruncNormal, Uniform, delay, schedule
-from ncs_netem.channel import COUNT_FIELDS, KEY_BITS, KEY_ONE, PathArrays, packet_arrivals, receiver_events
-from ncs_netem.rng import STREAM_SC, next_u64, seed_state
+from ncs_netem.channel import (COUNT_FIELDS, KEY_BITS, KEY_ONE, PathArrays, packet_arrivals, packet_arrivals_batch,
+                               receiver_events, schedules)
+from ncs_netem.rng import STREAM_SC, draws, next_u64, seed_state, seed_states
 
 K, M, H = 4000, 10, 0.001
 N_TICKS = K * M
@@ -17,25 +18,71 @@ def sched(spec: ChannelSpec, seed=3):
     return schedule(PathArrays.of(spec, STREAM_SC), seed, K, M, H, N_TICKS)
 
 
-def test_compiled_and_python_generators_agree_bit_for_bit():
-    s1 = np.zeros(4, np.uint64)
-    s2 = np.zeros(4, np.uint64)
-    seed_state(2**40 + 7, 2, s1)
-    with np.errstate(over="ignore"):
-        seed_state.py_func(2**40 + 7, 2, s2)
-        a = [int(next_u64(s1)) for _ in range(50)]
-        b = [int(next_u64.py_func(s2)) for _ in range(50)]
-    assert a == b
+MASK = (1 << 64) - 1
 
 
-def test_packet_arrivals_python_equals_compiled():
+def xoshiro_by_python_ints(seed: int, stream: int, n: int) -> list[int]:
+    """SplitMix64 seeding and xoshiro256+ written out on Python integers (an independent check of
+    the numpy code): draws 0 .. n-1 of (seed, stream)."""
+    def splitmix(z):
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK
+        return z ^ (z >> 31)
+    x = (seed ^ (stream * 0xD1B54A32D192ED03)) & MASK
+    s = []
+    for _ in range(4):
+        x = (x + 0x9E3779B97F4A7C15) & MASK
+        s.append(splitmix(x))
+    out = []
+    for _ in range(n):
+        out.append((s[0] + s[3]) & MASK)
+        t = (s[1] << 17) & MASK
+        s[2] ^= s[0]
+        s[3] ^= s[1]
+        s[1] ^= s[2]
+        s[0] ^= s[3]
+        s[2] ^= t
+        s[3] = ((s[3] << 45) & MASK) | (s[3] >> 19)
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 11, 2**40 + 7, 2**63 - 1])
+def test_random_stream_is_splitmix_seeded_xoshiro256plus(seed):
+    want = xoshiro_by_python_ints(seed, 2, 60)
+    s = np.zeros(4, np.uint64)
+    seed_state(seed, 2, s)
+    assert [int(next_u64(s)) for _ in range(60)] == want
+    first, z = draws([seed, 5], 2, 59)
+    assert [int(first[0]), *map(int, z[0])] == want
+
+
+@pytest.mark.parametrize("lanes,n", [(1, 100_000), (3, 5000), (100, 4000), (2000, 7), (5, 0)],
+                         ids=["one-long-stream", "few-streams", "a-batch", "many-short", "none"])
+def test_draws_in_parallel_chunks_are_the_stream_in_turn(lanes, n):
+    """Many draws at once (chunks of a stream started by jumping ahead over GF(2)) are the
+    stream's draws one after the other."""
+    seeds = np.arange(lanes) * 7919 + 3
+    first, z = draws(seeds, 1, n)
+    state = seed_states(seeds, 1)
+    assert np.array_equal(first, next_u64(state))
+    want = np.array([next_u64(state) for _ in range(n)]).reshape(n, lanes).T
+    assert np.array_equal(z, want)
+
+
+def test_one_lane_is_a_row_of_the_batch():
     p = PathArrays.of(ChannelSpec(Gamma(2.0, 0.02, 0.0, 0.1), 0.2), STREAM_SC)
-    k1 = np.empty(300, np.int64)
-    k2 = np.empty(300, np.int64)
-    packet_arrivals(11, p.stream, 300, M, H, p.drop_threshold, p.qtable, p.trace, k1)
-    with np.errstate(over="ignore"):
-        packet_arrivals.py_func(11, p.stream, 300, M, H, p.drop_threshold, p.qtable, p.trace, k2)
-    assert np.array_equal(k1, k2)
+    seeds = np.array([11, 2**40 + 3, 0])
+    batch = packet_arrivals_batch(seeds, p.stream, 300, M, H, p.drop_threshold, p.qtable, p.trace)
+    for i, seed in enumerate(seeds):
+        k = np.empty(300, np.int64)
+        packet_arrivals(int(seed), p.stream, 300, M, H, p.drop_threshold, p.qtable, p.trace, k)
+        assert np.array_equal(k, batch[i])
+        one = schedule(p, int(seed), 300, M, H, 300 * M)
+        many = schedules(p, seeds, 300, M, H, 300 * M)[i]
+        ne = one.n_events
+        assert ne == many.n_events and np.array_equal(one.counts, many.counts)
+        assert np.array_equal(one.ev_q[:ne + 1], many.ev_q[:ne + 1])
+        assert np.array_equal(one.ev_tick[:ne + 1], many.ev_tick[:ne + 1])
 
 
 @pytest.mark.parametrize("p", [0.0, 0.1, 0.5, 1.0])
@@ -134,7 +181,7 @@ def receiver_by_the_rules(keys, n_ticks, tso, exclusive):
 @pytest.mark.parametrize("tso", [True, False], ids=["tso", "no-tso"])
 @pytest.mark.parametrize("exclusive", [True, False], ids=["exclusive", "inclusive"])
 def test_receiver_events_follow_the_buffer_rules(tso, exclusive):
-    """The compiled receiver scan against :func:`receiver_by_the_rules`, exactly, on random
+    """The receiver scan (vectorised TSO rule) against :func:`receiver_by_the_rules`, exactly, on random
     schedules with losses, reordering, equal arrival times and packets still in flight at the end."""
     rng = np.random.default_rng(7)
     n, m = 300, 10

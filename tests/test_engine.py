@@ -1,14 +1,13 @@
 """The compiled engine against the packet-level reference loop, determinism, convergence, input."""
 from __future__ import annotations
 
-import numba
 import numpy as np
 import pytest
 
 from ncs_controller import OustaloupOptions
 from ncs_core import TimeGrid
 from ncs_core.errors import NCSValueError
-from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, as_params, simulate
+from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, as_params, kernel, simulate
 from ncs_engine.engine import unique_rows
 from ncs_engine.reference import simulate_reference
 from ncs_netem import ChannelSpec, Gamma, NetworkSpec, Trace
@@ -35,27 +34,46 @@ CASES = {
         cost=CostSpec(isco_signal="applied")), PID_P1),
     "P1-dense-controller-lam2": (LoopSpec.paper("P1"), [2.5, 0.2, 0.05, 2.0, 1.0]),
     "P1-diverging": (LoopSpec.paper("P1"), [0.5, 0.1, 0.0]),
+    "P2-full-3-states-no-tso-disturbance": (LoopSpec.paper("P2_full").replace(
+        network=NetworkSpec.paper(tso_buffer=False), disturbance=Disturbance(0.5, 3.0)), FOPID_P2),
 }
 
 
+@pytest.mark.parametrize("what", ["all-metrics-recorded", "J-only"])
 @pytest.mark.parametrize("name", list(CASES))
-def test_kernel_equals_reference_loop(name):
-    """Same seeds: J (and every metric) within 1e-9 relative, packet counts identical.
+def test_kernel_equals_reference_loop(name, what):
+    """The oracle: the C kernel against the readable reference loop (:mod:`ncs_engine.reference`),
+    same seeds, over the loops the engine accepts (P1, P2, a three-state P2, the dense
+    lag- and delay-dominated plants; PID and FOPID, split and direct realisations; TSO and not,
+    exclusive and inclusive arrival; load disturbance; the ISCO of the applied signal;
+    divergence), with all metrics and traces recorded (the general path) and J alone (the
+    lock-step path where it applies).
 
-    The reference loop steps the plant, controller, relay and receiver objects packet by packet;
-    the kernel precomputes the schedule: the two share only the model objects.
+    Tolerances, and why: packet counts identical (the same integer rules: the kernel's draws and
+    buffers are tied to :mod:`ncs_netem.channel` exactly, tests/test_kernel.py); which lanes
+    diverge identical; metrics within 1e-9 relative (the reference steps the plant's tick
+    recurrence, the kernel sums the period responses of :class:`~ncs_plant.PeriodResponse`: the
+    same arithmetic in another order, whose rounding, up to about 1e-12 per tick, accumulates over
+    8000 ticks; J alone also integrates a period in closed form where its error keeps its sign);
+    traces within 1e-9 relative and 1e-12 absolute (the same rounding, near zero crossings).
     """
     loop, x = CASES[name]
     loop = loop.replace(grid=SHORT)
     seeds = [0, 1, 2**40 + 3]
-    a = simulate(loop, x, seeds, record=True)
-    b = simulate_reference(loop, x, seeds, record=True)
+    full = what != "J-only"
+    a = simulate(loop, x, seeds, record=full, full_metrics=full)
+    b = simulate_reference(loop, x, seeds, record=full)
     assert np.array_equal(a.counts, b.counts)
-    both = np.isfinite(a.metrics) & np.isfinite(b.metrics)
-    assert np.array_equal(np.isfinite(a.metrics), np.isfinite(b.metrics))
-    assert np.allclose(a.metrics[both], b.metrics[both], rtol=1e-9, atol=0)
-    assert np.allclose(a.y, b.y, rtol=1e-9, atol=1e-12, equal_nan=True)
-    assert np.allclose(a.u_applied, b.u_applied, rtol=1e-9, atol=1e-12, equal_nan=True)
+    assert np.array_equal(a.diverged, b.diverged)
+    cols = slice(None) if full else slice(0, 3)  # J alone: J, ITAE, ISCO (the others are nan)
+    am, bm = a.metrics[:, cols], b.metrics[:, cols]
+    both = np.isfinite(am) & np.isfinite(bm)
+    assert np.array_equal(np.isfinite(am), np.isfinite(bm))
+    assert np.allclose(am[both], bm[both], rtol=1e-9, atol=0)
+    if full:
+        assert np.allclose(a.y, b.y, rtol=1e-9, atol=1e-12, equal_nan=True)
+        assert np.allclose(a.u, b.u, rtol=1e-9, atol=1e-12, equal_nan=True)
+        assert np.allclose(a.u_applied, b.u_applied, rtol=1e-9, atol=1e-12, equal_nan=True)
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -91,12 +109,11 @@ def test_same_seed_same_trajectory_whatever_the_batch():
     assert np.array_equal(full.y[perm], shuffled.y, equal_nan=True)
     single = simulate(loop, params[5], seeds[5], record=True)
     assert np.array_equal(single.metrics[0], full.metrics[5])
-    old = numba.get_num_threads()
+    old = kernel.set_threads(1)
     try:
-        numba.set_num_threads(1)
         one_thread = simulate(loop, params, seeds)
     finally:
-        numba.set_num_threads(old)
+        kernel.set_threads(old)
     assert np.array_equal(one_thread.metrics, full.metrics)
 
 

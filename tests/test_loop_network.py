@@ -85,3 +85,69 @@ def test_relay_model_refuses_out_of_protocol_calls(call, match):
     net = LoopNetwork(NetworkSpec.paper(), [1, 2], TimeGrid(0.01, 0.001, 1.0))
     with pytest.raises(NCSValueError, match=match):
         call(net)
+
+
+def run_ahead(loop: LoopSpec, P, seed: int, order_seed: int, window: int = 16) -> tuple[np.ndarray, np.ndarray, int]:
+    """The single-lane protocol with the relay running ahead (docs/ros2.md): it publishes a
+    measurement or an actuation as soon as the packets its hold reads have been sent
+    (``can_hold`` / ``can_held``), at most ``window`` ahead; the plant and the controller answer
+    their queues one message at a time, in a random interleaving of the three parties. Returns
+    J, the counts and the most instants the measurements ran ahead of the plant's samples."""
+    g = loop.grid
+    K, m = g.n_samples, g.m
+    net = LoopNetwork(loop.network, [seed], g)
+    plant = PlantSimulator(_plant(loop), 1, block=m)
+    ctrl = ControllerBank(controllers_for(loop, as_params(P, 1)))
+    to_relay_y, to_relay_u, to_ctrl, to_plant = [plant.sample()], [], [], []
+    us, yt, ahead = [], [], 0
+    rng = np.random.default_rng(order_seed)
+    while net.next_actuate < K or to_plant or to_relay_y or to_ctrl or to_relay_u:
+        who = rng.integers(3)
+        if who == 0:                                 # the relay: take what came, publish what it can
+            if to_relay_y:
+                net.sample(net.next_sample, np.array([to_relay_y.pop(0)])) if net.next_sample < K else to_relay_y.pop(0)
+            if to_relay_u:
+                net.command(net.next_command, np.array([[to_relay_u.pop(0)]]))
+            while net.can_hold(net.next_measure) and net.next_measure - net.next_command < window:
+                assert net.sc_needs[net.next_measure] < net.next_measure    # exclusive: never sample k itself
+                to_ctrl.append(net.hold(net.next_measure)[0][0])
+                ahead = max(ahead, net.next_measure - net.next_sample)
+            while net.can_held(net.next_actuate) and net.next_actuate - net.next_sample < window:
+                to_plant.append(net.held(net.next_actuate))
+        elif who == 1 and to_ctrl:                   # the controller: one command per measurement
+            u = ctrl.step(loop.setpoint - to_ctrl.pop(0))
+            us.append(u)
+            to_relay_u.append(float(u[0]))
+        elif who == 2 and to_plant:                  # the plant: one period per actuation, then a sample
+            plant.land(plant.tick, to_plant.pop(0))
+            yt.append(plant.advance_block())
+            to_relay_y.append(plant.sample())
+    acc = CostAccumulator(1, g.h, g.Ts, loop.setpoint, loop.cost)
+    acc.add_block(0, np.concatenate(yt, axis=1))
+    acc.add_commands(np.concatenate(us)[None, :])
+    c = net.counts()
+    return acc.finish(plant.sample(), g.n_ticks)["J"], np.stack([np.array(c["sc"]), np.array(c["ca"])], axis=1), ahead
+
+
+@pytest.mark.parametrize("seed, order_seed", [(1, 0), (7, 1), (2**40, 2)])
+def test_running_ahead_in_any_interleaving_gives_the_engines_J_and_counts(seed, order_seed):
+    """The relay publishing each hold as soon as the packet fates say it is known (not after the
+    sample or the command of its own instant) gives the lock-step's numbers, whatever the order
+    in which the three parties run, and does run ahead of the plant."""
+    loop = LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, 2.0))
+    J, counts, ahead = run_ahead(loop, np.array([PID]), seed, order_seed)
+    b = simulate(loop, np.array([PID]), [seed])
+    assert np.all(np.abs(J - b.J) <= 1e-9 * np.abs(b.J)), (J, b.J)
+    assert np.array_equal(counts, b.counts)
+    assert ahead >= 1
+
+
+def test_a_hold_is_refused_before_the_packets_it_reads_are_sent():
+    net = LoopNetwork(NetworkSpec.paper(), [3], TimeGrid(0.01, 0.001, 1.0))
+    k = int(np.argmax(net.sc_needs >= 0))           # the first instant that holds a sample
+    for j in range(k):
+        net.hold(j)
+    with pytest.raises(NCSValueError, match="sent first"):
+        net.hold(k)
+    net.sample(0, np.zeros(1)) if net.sc_needs[k] == 0 else None
+    assert net.can_hold(k) == (net.sc_needs[k] < net.next_sample)

@@ -98,7 +98,7 @@ def test_bad_controller_input(kw, name):
     args = dict(Kp=1.0, Ki=1.0, Kd=1.0, lam=1.0, mu=1.0) | kw
     with pytest.raises(NCSValueError) as ei:
         FOPID(**args)
-    assert name in str(ei.value) and "expected" in str(ei.value)
+    assert str(ei.value).startswith(f"{name}: expected ") and ei.value.name == name  # names the input at fault
 
 
 @pytest.mark.parametrize("kw", [dict(wb=0.0), dict(wb=10.0, wh=1.0), dict(N=-1)], ids=["wb0", "inverted", "N<0"])

@@ -37,10 +37,10 @@ def test_table4_de_best1_jitter_within_5pct(tables):
 
 
 def test_table4_ga_does_not_reproduce_pinned(tables):
-    """Paper 247.27; the project computes 263.4 (+6.5%, outside 5%). Pinned, see docs/reproduction.md."""
+    """Paper 247.27; the project computes 263.58 (+6.6%, outside 5%; Tustin: +2.0%). Pinned, see docs/reproduction.md."""
     row = tables["table4_P2_FOPID"]["GA"]
     J = mean_J("P2", row["gains"])
-    assert J == pytest.approx(263.36, rel=0.01)
+    assert J == pytest.approx(263.58, rel=0.01)  # bench/paper_rows.py, ZOH, seeds 0-99
     assert J > row["J"] * 1.05
 
 

@@ -66,7 +66,7 @@ def test_unstable_poles_supported():
 def test_bad_plant_input(args, name):
     with pytest.raises(NCSValueError) as ei:
         TransferFunction(*args)
-    assert name in str(ei.value) and "expected" in str(ei.value)
+    assert str(ei.value).startswith(f"{name}: expected ") and ei.value.name == name  # names the input at fault
 
 
 def test_unknown_preset():

@@ -301,7 +301,7 @@ def test_recording_naming_a_trace_file_is_refused_and_the_file_never_opened(sing
     with pytest.raises(RecordingError, match=r"ca delay trace stored by value.*not opened"):
         score(f)
     assert opened == []
-    r = subprocess.run([sys.executable, "-m", "ncs_engine.cli", "replay", str(f), "--no-publish"],
+    r = subprocess.run([sys.executable, "-m", "ncs_cli", "replay", str(f), "--no-publish"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "TOP-SECRET" not in r.stdout + r.stderr, (r.stdout, r.stderr)
     assert len(r.stderr.strip().splitlines()) == 1 and "not opened" in r.stderr, r.stderr
@@ -455,7 +455,7 @@ def test_damaged_recording_gives_one_line_and_exit_2_from_the_cli(single, tmp_pa
     data = single.read_bytes()
     f = tmp_path / "damaged.mcap"
     f.write_bytes(_flip(data, 8 * 300 + 2))
-    r = subprocess.run([sys.executable, "-m", "ncs_engine.cli", "replay", str(f), "--no-publish"],
+    r = subprocess.run([sys.executable, "-m", "ncs_cli", "replay", str(f), "--no-publish"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, (r.stdout, r.stderr)
     lines = r.stderr.strip().splitlines()

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ncs_engine.cli import main as ncs
-from ncs_tuner.study import Budget, default_jobs, paper_runs, run_study
+from ncs_cli.cli import main as ncs
+from ncs_tuner.study import ALL_ALGS, PENALTY, Budget, default_jobs, paper_runs, run_study
 
 from conftest import paper_tables
 
@@ -44,15 +44,96 @@ def test_quick_study_writes_report_csv_plots_and_claims(quick_study):
     assert "49.2056" in md  # the paper's number, side by side
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == len(res["records"]) >= 6
-    for r in rows:
-        assert float(r["J_reeval_ci_lo"]) <= float(r["J_reeval"]) <= float(r["J_reeval_ci_hi"])
+    by_key = {r["key"]: r for r in res["records"]}
+    for r in rows:  # the CSV is the records'
+        rec = by_key[r["run"]]
+        lo, J, hi = (float(r[k]) for k in ("J_reeval_ci_lo", "J_reeval", "J_reeval_ci_hi"))
+        assert J == pytest.approx(rec["J_reeval"], rel=1e-9)
+        assert [lo, hi] == pytest.approx(rec["J_reeval_ci"], rel=1e-9)
+        if r["table"] == "Table 1":  # no random network: every seed gives the same J
+            assert lo == pytest.approx(J, rel=1e-12) and hi == pytest.approx(J, rel=1e-12)
+        else:                        # the seeds draw the network: J varies, the CI has a width
+            assert lo < J < hi
     pngs = list(out.glob("convergence_*.png"))
     assert pngs and all(p.stat().st_size > 5000 for p in pngs)
     claims = json.loads((out / "claims.json").read_text())
-    assert {c["where"] for c in claims} >= {"Table 2", "Table 4", "Table 5"}
-    assert all(c["verdict"] and c["measured"] for c in claims)
+    assert claims == res["claims"]
+    assert {c["where"] for c in claims} >= {"Table 1", "Table 2", "Table 4", "Table 5"}
+    for c in claims:  # each verdict is the one the records call for
+        assert c["verdict"] == expected_verdict(c, res["records"]), c
+        assert f"| {c['claim']} | {c['where']} | {c['measured']} | {c['verdict']} |" in md
     for rec in res["records"]:  # each record's history is the search's own, generation by generation
         assert [h["gen"] for h in rec["history"]] == list(range(4))
+
+
+def expected_verdict(claim: dict, records: list[dict]) -> str:
+    """The verdict a claim of ``ncs study`` must carry, stated here from the run records."""
+    rows = [r for r in records if r["table"] == claim["where"]]
+    if claim["claim"].startswith("DE variants"):
+        de = [r for r in rows if r["algorithm"].startswith("DE/")]
+        (ga,) = [r for r in rows if r["algorithm"] == "GA"]
+        best = min(de, key=lambda r: r["J_reeval"])
+        if best["J_reeval"] >= PENALTY and ga["J_reeval"] >= PENALTY:
+            return "inconclusive: every candidate diverged (budget too small)"
+        if not any(r["J_reeval"] < ga["J_reeval"] for r in de):
+            return "not supported"
+        return "supported (CIs separate)" if best["J_reeval_ci"][1] < ga["J_reeval_ci"][0] else "supported (CIs overlap)"
+    if claim["claim"].startswith("For P2"):
+        (pid,) = [r for r in records if r["key"] == "t4_pid_search"]
+        fop = [r for r in rows if r["algorithm"] in ALL_ALGS]
+        if fop and min(r["J_reeval"] for r in fop) >= PENALTY:
+            return "inconclusive: the FOPID search diverged too (budget too small)"
+        stable = pid["J_reeval"] < PENALTY and pid.get("diverged_fraction", 0) == 0
+        return "not supported: the search found a stabilising PID" if stable else "supported"
+    if claim["claim"].startswith("For FOPTD"):
+        bad = [r for r in rows if r["J_reeval"] >= PENALTY or r.get("diverged_fraction", 0) > 0]
+        if bad:
+            return f"inconclusive: {len(bad)} of {len(rows)} tuned loops diverged (budget too small)"
+        small = [r["x"][2] <= 0.1 * max(r["x"][:2]) or (len(r["x"]) == 5 and r["x"][4] <= 0.2) for r in rows]
+        return "supported" if all(small) else "not supported for every row"
+    if claim["claim"].startswith("Stochastic delay"):
+        return "judged by Fig. 5's delay-bound sweep (`ncs study figures`, claims.md)"
+    raise AssertionError(f"a claim this test does not know: {claim['claim']}")
+
+
+def _rec(key, table, algorithm, J, ci=None, x=(1.0, 1.0, 0.0), **kw):
+    return {"key": key, "table": table, "algorithm": algorithm, "J_reeval": J,
+            "J_reeval_ci": list(ci or (J - 0.1, J + 0.1)), "x": list(x), "nfev": 10, "diverged_fraction": 0.0, **kw}
+
+
+def test_claim_verdicts_turn_with_the_records():
+    """check_claims on made-up records, each comparison both ways: the verdict follows."""
+    from ncs_tuner.study import check_claims
+    budget = Budget(pop_size=6, generations=3, repeats=2, reeval_seeds=6, select_seeds=4)
+
+    def verdicts(records):
+        got = check_claims(records, budget)
+        for c in got:
+            assert c["verdict"] == expected_verdict(c, records), c
+        return {(c["claim"][:12], c["where"]): c["verdict"] for c in got}
+
+    t5 = dict(plant="lag_dominated", controller="pid")
+    cases = [
+        [_rec("a", "Table 2", "DE/rand/1", 50.0, (49.9, 50.1)), _rec("g", "Table 2", "GA", 52.0, (51.9, 52.1))],
+        [_rec("a", "Table 2", "DE/rand/1", 50.0, (49.0, 51.0)), _rec("g", "Table 2", "GA", 50.5, (49.5, 51.5))],
+        [_rec("a", "Table 2", "DE/rand/1", 53.0), _rec("g", "Table 2", "GA", 52.0)],
+        [_rec("a", "Table 2", "DE/rand/1", 2e5), _rec("g", "Table 2", "GA", 3e5)],
+        [_rec("t4_pid_search", "Table 4 (PID)", "DE/rand/1", 506.0)],
+        [_rec("t4_pid_search", "Table 4 (PID)", "DE/rand/1", 506.0, diverged_fraction=0.2)],
+        [_rec("t4_pid_search", "Table 4 (PID)", "DE/rand/1", 2e5), _rec("f", "Table 4", "DE/rand/1", 3e5)],
+        [_rec("t5", "Table 5", "GA", 41.0, x=(0.8, 0.9, 0.01), **t5)],
+        [_rec("t5", "Table 5", "GA", 41.0, x=(0.8, 0.9, 0.5), **t5)],
+        [_rec("t5", "Table 5", "GA", 41.0, x=(0.8, 0.9, 0.5, 1.0, 0.1), **t5)],
+        [_rec("t5", "Table 5", "GA", 41.0, x=(0.8, 0.9, 0.01), **{**t5, "diverged_fraction": 0.1})],
+    ]
+    got = [verdicts(r) for r in cases]
+    assert [next(iter(g.values())) for g in got] == [
+        "supported (CIs separate)", "supported (CIs overlap)", "not supported",
+        "inconclusive: every candidate diverged (budget too small)",
+        "not supported: the search found a stabilising PID", "supported",
+        "inconclusive: the FOPID search diverged too (budget too small)",
+        "supported", "not supported for every row", "supported",
+        "inconclusive: 1 of 1 tuned loops diverged (budget too small)"]
 
 
 def test_study_results_do_not_depend_on_how_many_runs_go_at_once(quick_study, tmp_path):
@@ -108,12 +189,12 @@ def test_ncs_tune_cli_end_to_end(tmp_path, capsys):
     out = tmp_path / "tune"
     rc = ncs(["tune", "--plant", "P1", "--controller", "pid", "--algorithm", "rand1", "--generations", "3",
               "--population", "6", "--repeats", "2", "--reeval-seeds", "5", "--select-seeds", "3", "--horizon", "10",
-              "--out", str(out)])
+              "--bounds", "0", "10", "0", "10", "0", "1", "--out", str(out)])  # bounds a 3-generation run stabilises in
     assert rc == 0
     text = capsys.readouterr().out
     assert "J re-evaluated on 5 fresh seeds" in text and "on 3 selection seeds" in text
     d = json.loads((out / "result.json").read_text())
-    assert len(d["x"]) == 3 and d["nfev"] == 6 * 4 and d["select_seeds"] == 3
+    assert len(d["x"]) == 3 and d["nfev"] == 6 * (1 + 2 * 3) and d["select_seeds"] == 3  # paired DE: targets re-scored
     assert (out / "response.png").stat().st_size > 5000 and (out / "checkpoint.ckpt").exists()
 
 
@@ -169,7 +250,7 @@ def _alive(pid: int) -> bool:
 def test_killed_study_leaves_no_worker_running(tmp_path):
     """SIGKILL the study process while its runs are in worker processes: the workers stop too
     (a run that outlived its study would keep a core busy and go on writing into its folder)."""
-    code = "from ncs_engine.cli import main; raise SystemExit(main())"
+    code = "from ncs_cli.cli import main; raise SystemExit(main())"
     p = subprocess.Popen([sys.executable, "-c", code, "study", "spread", "--only", "t3_ga", "--seeds", "4",
                           "--out", str(tmp_path / "spread")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

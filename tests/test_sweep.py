@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from ncs_engine import LoopSpec, simulate
-from ncs_engine.cli import main as ncs
+from ncs_cli.cli import main as ncs
 from ncs_plant import TransferFunction
 from ncs_tuner.sweep import Controller, cell_loop, cell_seeds, parse_axis, sweep
 
@@ -162,6 +162,21 @@ def test_small_sweep_writes_csv_json_heatmaps_and_report(small_local):
     assert len(list((out / "cells").glob("*.json"))) == 12
 
 
+def test_renaming_a_controller_reuses_its_cells(small_local, tmp_path):
+    """Labels are names, not part of a cell's numbers: a re-run under new labels computes nothing
+    and reports the new labels with the same figures."""
+    import shutil
+    out, res = small_local
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    again = sweep(LoopSpec.paper("P1"), [Controller("mine", PID.params), Controller("theirs", FOPID.params)],
+                  [parse_axis(a) for a in SMALL], seeds=12, out=copy, jobs=1, verbose=False)
+    assert again.stats["computed"] == 0 and again.stats["reused"] == 12
+    assert [c["label"] for c in again.records[0]["controllers"]] == ["mine", "theirs"]
+    assert np.array_equal(again.array("J_mean", "mine"), res.array("J_mean", "PID"))
+    assert "mine" in (copy / "cells.csv").read_text() and ",PID," not in (copy / "cells.csv").read_text()
+
+
 @pytest.mark.parametrize("chunk", [1, 5], ids=["cell-per-task", "five-cells-per-task"])
 def test_local_and_cluster_give_identical_files(small_local, cluster, tmp_path, chunk):
     out, _ = small_local
@@ -201,7 +216,7 @@ RESUME = ["--params", "2.598", "1.33", "0.049", "--axis", "drop=0:0.7:8", "--axi
 def test_a_killed_sweep_resumes_reusing_its_finished_cells(tmp_path, capsys):
     out = tmp_path / "killed"
     cells = out / "cells"
-    proc = subprocess.Popen([sys.executable, "-m", "ncs_engine.cli", "sweep", *RESUME, "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "ncs_cli", "sweep", *RESUME, "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
     try:
         deadline = time.monotonic() + 240

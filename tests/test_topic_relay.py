@@ -275,7 +275,7 @@ def test_qos_matches_every_input_publisher(rel, dur, want):
 
 
 def test_cli_refuses_a_bad_path_before_starting_anything():
-    r = subprocess.run([sys.executable, "-m", "ncs_engine.cli", "netem", "relay", "--path", "/a", "/b",
+    r = subprocess.run([sys.executable, "-m", "ncs_cli", "netem", "relay", "--path", "/a", "/b",
                         "--drop", "1.5"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == ["ncs netem: drops[0]: expected a number in [0, 1], got 1.5"]
@@ -639,7 +639,7 @@ def scenario_wall(out: Path) -> dict:
     env = _env(out, 31)
     env["ROS_DOMAIN_ID"] = "0"   # --domain-id overrides it
     paths = WALL["paths"]
-    cmd = [sys.executable, "-m", "ncs_engine.cli", "netem", "relay", "--domain-id", "31",
+    cmd = [sys.executable, "-m", "ncs_cli", "netem", "relay", "--domain-id", "31",
            "--diagnostics-period", "0.2", "--delay"] + [p["delay"] for p in paths] + \
           ["--drop"] + [str(p["drop"]) for p in paths] + ["--seed"] + [str(p["seed"]) for p in paths]
     for p in paths:

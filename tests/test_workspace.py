@@ -107,10 +107,10 @@ def test_interface_files_are_the_protocols_and_nothing_else():
 
 # Python modules from outside ROS and the project: their rosdep keys
 ROSDEP = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
-          "matplotlib": "python3-matplotlib", "numba": "python3-numba", "llvmlite": "python3-llvmlite",
+          "matplotlib": "python3-matplotlib",
           "mcap": "python3-mcap", "mcap_ros2": "python3-mcap-ros2-support", "rosbags": "python3-rosbags",
           "distributed": "python3-distributed", "dask": "python3-dask", "zstandard": "python3-zstandard",
-          "lz4": "python3-lz4", "pytest": "python3-pytest"}
+          "lz4": "python3-lz4", "pytest": "python3-pytest", "cma": "python3-cma"}
 _OPTIONAL = {"ImportError", "ModuleNotFoundError", "Exception", "BaseException"}
 
 
@@ -348,13 +348,17 @@ import ncs_bringup, ncs_interfaces.msg
 from ncs_bringup.dds import profile_path, local_env
 from ncs_core.share import package_file
 from ncs_tuner.study import load_tables
+from ncs_cli import build_parser, command_entry_points
+sub = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction")
 print("OVERLAY " + json.dumps({{
+    "commands": sorted(sub.choices),
+    "entry_points": {{ep.name: str(ep.dist.locate_file("")) for ep in command_entry_points()}},
     "bringup": ncs_bringup.__file__, "interfaces": ncs_interfaces.msg.__file__,
     "profile": str(profile_path()), "env_profile": local_env()["FASTRTPS_DEFAULT_PROFILES_FILE"],
     "config": str(package_file("ncs_bringup", "config", "paper.yaml")),
     "tables": sorted(load_tables())}}))
 EOF
-ncs={overlay}/ncs_engine/lib/ncs_engine/ncs  # ament_python's place for executables (`ros2 run ncs_engine ncs`)
+ncs={overlay}/ncs_cli/lib/ncs_cli/ncs  # ament_python's place for executables (`ros2 run ncs_cli ncs`)
 "$ncs" --help > /dev/null && head -1 "$ncs" && echo "$ncs"
 """
     r = _in_overlay(overlay, script)
@@ -366,6 +370,11 @@ ncs={overlay}/ncs_engine/lib/ncs_engine/ncs  # ament_python's place for executab
     assert Path(got["profile"]).read_bytes() == (ROOT / "ros2_ws" / "dds" / "fastdds_localhost.xml").read_bytes()
     assert Path(got["config"]).read_bytes() == (ROOT / "ros2_ws" / "config" / "paper.yaml").read_bytes()
     assert "table2_P1_PID" in got["tables"]
+    # every package's commands, registered through the entry points of the overlay's packages
+    assert {"simulate", "main", "tune", "study", "sweep", "launch", "replay", "netem"} <= set(got["commands"])
+    assert sorted(got["entry_points"]) == ["engine", "main", "netem", "testbed", "tuner"]
+    for name, where in got["entry_points"].items():
+        assert Path(where).resolve().is_relative_to(overlay.resolve()), (name, where)
     shebang, ncs = r.stdout.strip().splitlines()[-2:]
     assert shebang == "#!/usr/bin/env python3" and Path(ncs).is_relative_to(overlay)
 
@@ -378,7 +387,7 @@ needs_netns = pytest.mark.skipif(not _netns_ok(), reason="needs 'unshare -n' (ro
 def test_overlay_runs_an_episode(overlay, tmp_path):
     """``ncs launch episode`` from the overlay, in a private network namespace, with the installed
     paper.yaml (its horizon cut to 4 s to keep the test short)."""
-    ncs = overlay / "ncs_engine" / "lib" / "ncs_engine" / "ncs"
+    ncs = overlay / "ncs_cli" / "lib" / "ncs_cli" / "ncs"
     script = f"""python3 - <<'EOF'
 import yaml
 from ncs_core.share import package_file

@@ -6,20 +6,21 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={package_name: ["lockstep.c"]},  # the lock-step kernel's source, built on first use
+    # the C kernel's sources (found with importlib.resources), built at set-up or on first use
+    package_data={package_name: ["ncs_kernel.h", "general.c", "lockstep.c"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=['ncs-core', 'ncs-plant', 'ncs-controller', 'ncs-netem', 'numpy', 'scipy', 'numba', 'matplotlib'],
-    zip_safe=False,  # the lock-step kernel is compiled beside its source
+    install_requires=['ncs-core', 'ncs-plant', 'ncs-controller', 'ncs-netem', 'numpy', 'scipy', 'matplotlib'],
+    zip_safe=False,  # the C kernel is compiled from its sources on disk
     maintainer="NCS testbed maintainers",
     description="In-process batched engine for the networked loop, cost functionals, the ncs command line.",
     license="Apache-2.0",
     python_requires=">=3.10",
     entry_points={
-        "console_scripts": [
-            "ncs = ncs_engine.cli:main"
-        ],
+        "console_scripts": [],
+        # the engine's subcommands of `ncs` (package ncs_cli): simulate
+        "ncs.commands": ["engine = ncs_engine.cli:register"],
     },
 )

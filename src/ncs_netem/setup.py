@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=['ncs-core', 'numpy'],
+    install_requires=['ncs-core', 'ncs-ros', 'numpy'],  # ncs-ros: the node
     zip_safe=True,
     maintainer="NCS testbed maintainers",
     description="Lossy delayed network channels with time-stamp ordered buffers, netem relay node.",
@@ -21,5 +21,7 @@ setup(
             "netem_node = ncs_netem.node:main",
             "topic_relay = ncs_netem.topic_relay:main",
         ],
+        # `ncs netem relay` (package ncs_cli)
+        "ncs.commands": ["netem = ncs_netem.cli:register"],
     },
 )

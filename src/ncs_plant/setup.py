@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=['ncs-core', 'numpy', 'scipy'],
+    install_requires=['ncs-core', 'ncs-ros', 'numpy', 'scipy'],  # ncs-ros: the node
     zip_safe=True,
     maintainer="NCS testbed maintainers",
     description="LTI plants with transport delay, exact ZOH discretisation, paper presets, plant simulator node.",

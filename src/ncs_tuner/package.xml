@@ -10,6 +10,7 @@
   <exec_depend>ncs_engine</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-cma</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ncs_plant</exec_depend>
   <exec_depend>ncs_netem</exec_depend>
@@ -18,7 +19,6 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>

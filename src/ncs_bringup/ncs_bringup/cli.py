@@ -225,6 +225,9 @@ def cmd_replay(a: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
+    """Add ``ncs launch`` and ``ncs replay`` to the ``ncs`` subparsers ``sub`` (the ``ncs.commands``
+    entry point ``testbed`` of this package's setup.py)."""
+    from ncs_engine.cli import check_loop_options
     from ncs_engine.cli_common import add_loop_args
     p = sub.add_parser("launch", help="run the distributed ROS 2 testbed (nodes over DDS, recorded to MCAP)")
     p.add_argument("mode", choices=("episode", "tune", "nodes"),
@@ -264,7 +267,7 @@ def register(sub) -> None:
                    help="episode: nodes started on another host (ncs launch nodes there), not here")
     g.add_argument("--nodes", nargs="+", default=[], choices=("plant", "controller", "netem", "recorder"),
                    help="nodes mode: the nodes to start here")
-    p.set_defaults(func=cmd_launch)
+    p.set_defaults(func=cmd_launch, precheck=check_loop_options)
     p = sub.add_parser("replay", help="re-publish a recording on its own clock and re-score it")
     p.add_argument("recording")
     p.add_argument("--rate", type=float, default=0.0, help="times real time (0: as fast as possible)")

@@ -26,8 +26,8 @@ KEYS = {
     "controller": {"kp", "ki", "kd", "lambda", "mu", "oustaloup_N", "band", "fractional", "derivative_filter",
                    "method", "Ts", "setpoint", "use_sim_time"},
     "netem": {"delay_sc", "delay_ca", "drop_sc", "drop_ca", "tso_sc", "tso_ca", "arrival", "Ts", "h", "horizon",
-              "real_time_factor", "wait_timeout", "feedback_every", "use_sim_time"},
-    "recorder": {"out_dir", "use_sim_time"},
+              "real_time_factor", "run_ahead", "wait_timeout", "feedback_every", "use_sim_time"},
+    "recorder": {"out_dir", "close_timeout", "use_sim_time"},
     "tuner": {"params_file", "controller", "algorithm", "generations", "population", "repeats", "seed",
               "reeval_seeds", "out_dir", "bounds", "block", "use_sim_time"},
 }

@@ -58,25 +58,25 @@ def _rows(rec: Recording, t: str, n_rows: int, L: int, firsts, blocks) -> np.nda
                                  f"a block of {b.shape[0]} x {b.shape[1]} at row {first}")
         arr[first:first + b.shape[0]] = b
         seen[first:first + b.shape[0]] += 1
+    _each_once(rec, t, seen, "row")
+    return arr
+
+
+def _each_once(rec: Recording, t: str, seen: np.ndarray, unit: str) -> None:
+    """Refuse a recording in which a ``unit`` (row, instant) of topic ``t`` came twice or never
+    (``seen``: how often each came)."""
     if (seen > 1).any():
-        raise RecordingError(rec.path, f"each row of {t} once", f"row {int(np.argmax(seen > 1))} "
+        raise RecordingError(rec.path, f"each {unit} of {t} once", f"{unit} {int(np.argmax(seen > 1))} "
                              f"{int(seen.max())} times")
     if not seen.all():
-        raise RecordingError(rec.path, WHOLE, f"{t} has {int((seen > 0).sum())} of {n_rows} rows "
+        raise RecordingError(rec.path, WHOLE, f"{t} has {int((seen > 0).sum())} of {seen.size} {unit}s "
                              f"(first missing: {int(np.argmin(seen))})")
-    return arr
 
 
 def _periods(rec: Recording, t: str, n_periods: int, k: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Single-lane rows: ``values[i]`` (``r`` rows each) is period ``k[i]``; every period once;
     returns the (n_periods r, 1) array."""
-    seen = np.bincount(k, minlength=n_periods)
-    if (seen > 1).any():
-        raise RecordingError(rec.path, f"each instant of {t} once", f"instant {int(np.argmax(seen > 1))} "
-                             f"{int(seen.max())} times")
-    if not seen.all():
-        raise RecordingError(rec.path, WHOLE, f"{t} has {int((seen > 0).sum())} of {n_periods} instants "
-                             f"(first missing: {int(np.argmin(seen))})")
+    _each_once(rec, t, np.bincount(k, minlength=n_periods), "instant")
     arr = np.empty((n_periods, values.shape[1]))
     arr[k] = values
     return arr.reshape(-1, 1)

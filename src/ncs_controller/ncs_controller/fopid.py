@@ -25,22 +25,24 @@ from typing import Sequence
 import numpy as np
 
 from ncs_core import validate as v
+from ncs_core.loop_schema import LOOP, default
 from ncs_core.lti import StateSpace, first_order, gain, parallel, scale, series, zoh_integral
 
 from .oustaloup import OustaloupFilter
 
-GAIN_BOUNDS = (0.0, 1e6)
-ORDER_BOUNDS = (0.0, 2.0)
+GAIN_BOUNDS = (LOOP["kp"].lo, LOOP["kp"].hi)
+ORDER_BOUNDS = (LOOP["lambda"].lo, LOOP["lambda"].hi)
 PARAMETER_NAMES = ("Kp", "Ki", "Kd", "lam", "mu")
 
 
 @dataclass(frozen=True)
 class OustaloupOptions:
-    """Order ``2N+1`` and band ``(wb, wh)`` of every Oustaloup filter (paper: N=2, [1e-2, 1e2])."""
+    """Order ``2N+1`` and band ``(wb, wh)`` of every Oustaloup filter (defaults: the loop table's
+    ``oustaloup_N`` and ``band``, the paper's N = 2 and [1e-2, 1e2])."""
 
-    N: int = 2
-    wb: float = 1e-2
-    wh: float = 1e2
+    N: int = default("oustaloup_N")
+    wb: float = default("band")[0]
+    wh: float = default("band")[1]
 
     def __post_init__(self) -> None:
         OustaloupFilter(0.5, self.N, self.wb, self.wh)  # validates
@@ -64,14 +66,14 @@ class FOPID:
         Pole ``wf`` (rad/s) of an integer derivative; ``None`` means ``oustaloup.wh``.
     """
 
-    Kp: float = 0.0
-    Ki: float = 0.0
-    Kd: float = 0.0
-    lam: float = 1.0
-    mu: float = 1.0
+    Kp: float = default("kp")
+    Ki: float = default("ki")
+    Kd: float = default("kd")
+    lam: float = default("lambda")
+    mu: float = default("mu")
     oustaloup: OustaloupOptions = field(default_factory=OustaloupOptions)
-    fractional: str = "split"
-    derivative_filter: float | None = None
+    fractional: str = default("fractional")
+    derivative_filter: float | None = default("derivative_filter")
 
     def __post_init__(self) -> None:
         for name in ("Kp", "Ki", "Kd"):
@@ -248,7 +250,7 @@ class FOPID:
     def freqresp(self, w: np.ndarray) -> np.ndarray:
         return self.state_space().freqresp(w)
 
-    def discretise(self, Ts: float, method: str = "zoh") -> "DiscreteController":
+    def discretise(self, Ts: float, method: str = default("method")) -> "DiscreteController":
         return DiscreteController.from_fopid(self, Ts, method)
 
     def to_dict(self) -> dict:
@@ -277,12 +279,26 @@ class DiscreteController:
         return self.Ad.shape[0]
 
     @classmethod
-    def from_fopid(cls, c: FOPID, Ts: float, method: str = "zoh") -> "DiscreteController":
+    def from_fopid(cls, c: FOPID, Ts: float, method: str = default("method")) -> "DiscreteController":
         Ts = v.positive("Ts", Ts)
-        v.choice("discretisation method", method, ("zoh", "tustin"))
-        pf = c.partial_fractions()
-        if pf is not None:
-            return cls._from_partial_fractions(*pf, Ts=Ts, method=method)
+        v.choice("discretisation method", method, LOOP["method"].choices)
+        with np.errstate(all="ignore"):  # overflow shows as non-finite values, refused below
+            pf = c.partial_fractions()
+            d = (cls._from_partial_fractions(*pf, Ts=Ts, method=method) if pf is not None
+                 else cls._from_state_space(c, Ts, method))
+        if not d.finite():
+            raise v.NCSValueError("controller realisation", "finite discrete matrices (a lower Oustaloup N or a "
+                                "narrower band)", (f"non-finite values with Oustaloup N = {c.oustaloup.N}, band "
+                                 f"[{c.oustaloup.wb:g}, {c.oustaloup.wh:g}] rad/s, Ts = {Ts:g}"))
+        return d
+
+    def finite(self) -> bool:
+        """Whether every matrix entry is finite (a realisation that overflowed is not)."""
+        return bool(np.isfinite(self.Dd) and all(np.all(np.isfinite(a)) for a in (self.Ad, self.Bd, self.Cd)))
+
+    @classmethod
+    def _from_state_space(cls, c: FOPID, Ts: float, method: str) -> "DiscreteController":
+        """The realisation from :meth:`FOPID.state_space` (used when partial fractions do not apply)."""
         ss = c.state_space()
         m = ss.modal()
         modal = m is not None

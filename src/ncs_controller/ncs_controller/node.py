@@ -19,33 +19,14 @@ import numpy as np
 from rclpy.node import Node
 
 from ncs_ros import blocks, topics
-from ncs_ros.params import Param, Parameters, per_lane
+from ncs_ros.params import Parameters, node_specs, per_lane
 from ncs_ros.rosnode import lean_events, log_prepared, qos, recorded_qos, spin_main, traced, wait_matched
 from ncs_ros.stamps import period_ns
 
-from .fopid import FOPID, GAIN_BOUNDS, ORDER_BOUNDS, ControllerBank, OustaloupOptions
+from .fopid import FOPID, ControllerBank, OustaloupOptions
 
 GAINS = ("kp", "ki", "kd", "lambda", "mu")
-SPECS = (
-    Param("kp", [0.0], "proportional gain Kp: one value for every lane, or one per lane", *GAIN_BOUNDS,
-          scalar_or_array=True),
-    Param("ki", [0.0], "integral gain Ki (of 1/s^lambda): one value for every lane, or one per lane", *GAIN_BOUNDS,
-          scalar_or_array=True),
-    Param("kd", [0.0], "derivative gain Kd (of s^mu): one value for every lane, or one per lane", *GAIN_BOUNDS,
-          scalar_or_array=True),
-    Param("lambda", [1.0], "integral order: one value for every lane, or one per lane", *ORDER_BOUNDS,
-          scalar_or_array=True),
-    Param("mu", [1.0], "derivative order: one value for every lane, or one per lane", *ORDER_BOUNDS,
-          scalar_or_array=True),
-    Param("oustaloup_N", 2, "Oustaloup filters of order 2N+1", 1, 10, integer=True),
-    Param("band", [1e-2, 1e2], "Oustaloup band [wb, wh] rad/s, 0 < wb < wh", 1e-12, 1e12),
-    Param("fractional", "split", "how fractional orders are realised (docs/modelling.md)",
-          choices=("split", "direct")),
-    Param("derivative_filter", 0.0, "pole of an integer derivative [rad/s]; 0 = the band's top wh", 0.0, 1e12),
-    Param("method", "zoh", "discretisation of the controller", choices=("zoh", "tustin")),
-    Param("Ts", 0.01, "sampling period [s]", 1e-6, 3600.0),
-    Param("setpoint", 1.0, "set-point step size", -1e6, 1e6, live=True),
-)
+SPECS = node_specs("controller")
 
 
 def build_bank(v: dict, lanes: int) -> ControllerBank:

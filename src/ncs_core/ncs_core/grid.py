@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from . import validate as v
+from .loop_schema import default
 
 
 @dataclass(frozen=True)
@@ -18,17 +19,18 @@ class TimeGrid:
     Parameters
     ----------
     Ts : float
-        Sampling period of the time-driven sensor and controller (paper: 0.01 s).
+        Sampling period of the time-driven sensor and controller.
     h : float
-        Internal resolution of the plant simulation (default 1 ms). ``Ts`` must be an
-        integer multiple of ``h``.
+        Internal resolution of the plant simulation. ``Ts`` must be an integer multiple of ``h``.
     T : float
-        Horizon (paper: 40 s). Must be an integer multiple of ``Ts``.
+        Horizon. Must be an integer multiple of ``Ts``.
+
+    The defaults are the loop table's (:data:`ncs_core.loop_schema.LOOP`: the paper's setting).
     """
 
-    Ts: float = 0.01
-    h: float = 0.001
-    T: float = 40.0
+    Ts: float = default("Ts")
+    h: float = default("h")
+    T: float = default("horizon")
 
     def __post_init__(self) -> None:
         Ts = v.positive("Ts", self.Ts)

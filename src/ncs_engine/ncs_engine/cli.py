@@ -1,24 +1,23 @@
-"""``ncs``: the testbed's command line.
+"""The engine's ``ncs`` subcommand: ``ncs simulate`` runs a controller on a loop over N seeds and
+reports J with its 95% CI, the packet counts and a PNG.
 
-``ncs simulate``  run a controller on a loop over N seeds: J with its 95% CI, packet counts, a PNG.
-``ncs main``      the README's main job.
-Further subcommands are registered by the tuner and the ROS packages when installed.
+Registered into the ``ncs`` command (package ``ncs_cli``) through the ``ncs.commands`` entry point
+``engine = ncs_engine.cli:register`` of this package's setup.py. :func:`check_loop_options` is the
+check other packages' commands with ``--params`` / ``--params-file`` run before theirs.
 """
 from __future__ import annotations
 
 import argparse
-import signal
-import sys
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 
-from ncs_core.errors import Interrupted, NCSError, NCSUsageError, NCSValueError, one_line
+from ncs_core.errors import NCSUsageError, NCSValueError
 from ncs_core.fileio import OutputLock, command_line, dump_json
 
-from .cli_common import LOOP_DESTS, add_loop_args, given, loop_from_args
+from . import cli_common
+from .cli_common import add_loop_args, given, loop_from_args
 from .engine import SEED_LIMIT, as_params, check_resources, controllers_for, simulate
 from .result import mean_ci
 
@@ -89,17 +88,32 @@ def _caption(loop) -> str:
             f"{n.sc.tso_buffer}/{n.ca.tso_buffer}; arrival {n.sc.arrival}")
 
 
-class Parser(argparse.ArgumentParser):
-    """argparse with one-line errors: ``ncs tune: error: <what>; see ncs tune --help`` (exit 2)."""
+def check_loop_options(a: argparse.Namespace) -> None:
+    """The checks of a command's loop options before it runs (its ``precheck``).
 
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+    ``--params``: 3 (PID) or 5 (FOPID) numbers; ``--params-file`` (the whole loop) with no loop
+    option beside it (they would be ignored).
+
+    Raises
+    ------
+    NCSValueError
+        ``--params`` with another count of numbers.
+    NCSUsageError
+        A loop option beside ``--params-file``.
+    """
+    if getattr(a, "params", None) is not None and len(a.params) not in (3, 5):
+        raise NCSValueError("--params", "3 (Kp Ki Kd) or 5 (Kp Ki Kd lambda mu) numbers",
+                            f"{len(a.params)} numbers")
+    if getattr(a, "params_file", None):
+        extra = given(a, *cli_common.LOOP_DESTS)  # read now: add_loop_args fills it in
+        if extra:
+            raise NCSUsageError(extra[0], f"no loop option beside --params-file (the file {a.params_file} "
+                                          "describes the whole loop; edit it, or drop --params-file)",
+                                " ".join(extra) + " with --params-file")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = Parser(prog="ncs", description="Networked control testbed (Pan, Das & Gupta).")
-    ap.add_argument("--debug", action="store_true", help="show the traceback of an error")
-    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+def register(sub) -> None:
+    """Add ``ncs simulate`` to the ``ncs`` subparsers ``sub`` (the ``ncs.commands`` hook)."""
     p = sub.add_parser("simulate", help="run a controller over N seeds and report J with a 95%% CI")
     add_loop_args(p)
     p.add_argument("--params", type=float, nargs="+", required=True, metavar="X",
@@ -107,117 +121,5 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=100, help="number of seeds (default 100)")
     p.add_argument("--seed0", type=int, default=0, help="first seed")
     p.add_argument("--out", help="folder for response.png and summary.json")
-    p.set_defaults(func=cmd_simulate, resume_hint="nothing was written; re-run the command")
-    for register in _plugins():
-        register(sub)
-    for name, sp in sub.choices.items():  # --debug after the subcommand as well (default: the top level's)
-        if not any("--debug" in act.option_strings for act in sp._actions):
-            sp.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                            help="show the traceback of an error")
-    return ap
-
-
-def _plugins():
-    from ncs_netem.cli import register as netem
-    from .main_job import register as main_job
-    out = [main_job, netem]
-    try:
-        from ncs_tuner.cli import register
-        out.append(register)
-    except ImportError:
-        pass
-    try:
-        from ncs_bringup.cli import register as reg2
-        out.append(reg2)
-    except ImportError:
-        pass
-    return out
-
-
-class _Signals:
-    """While active, SIGTERM raises :class:`~ncs_core.errors.Interrupted` (SIGINT already raises
-    KeyboardInterrupt), so that a command ends through its ``finally`` clauses: locks released,
-    temporary files removed, the last checkpoint kept."""
-
-    def __enter__(self):
-        self.old = signal.signal(signal.SIGTERM, self._raise)
-        return self
-
-    @staticmethod
-    def _raise(signum, frame):
-        raise Interrupted(signum)
-
-    def __exit__(self, *exc):
-        signal.signal(signal.SIGTERM, self.old)
-        return False
-
-
-def _check_params_file(a: argparse.Namespace) -> None:
-    """A loop read from ``--params-file`` and loop options given beside it: refused (they would be
-    ignored); the file is the whole loop."""
-    if getattr(a, "params_file", None):
-        extra = given(a, *LOOP_DESTS)
-        if extra:
-            raise NCSUsageError(extra[0], f"no loop option beside --params-file (the file {a.params_file} "
-                                          "describes the whole loop; edit it, or drop --params-file)",
-                                " ".join(extra) + " with --params-file")
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run ``ncs``; returns the exit code (0 done, 1 runtime failure, 2 usage or input error,
-    130 / 143 interrupted by SIGINT / SIGTERM)."""
-    ap = build_parser()
-    a = ap.parse_args(argv)
-    cmd = f"ncs {a.cmd}"
-    debug = bool(getattr(a, "debug", False))
-    try:
-        with _Signals():
-            if getattr(a, "params", None) is not None and len(a.params) not in (3, 5):
-                raise NCSValueError("--params", "3 (Kp Ki Kd) or 5 (Kp Ki Kd lambda mu) numbers",
-                                    f"{len(a.params)} numbers")
-            _check_params_file(a)
-            return a.func(a)
-    except KeyboardInterrupt as exc:  # SIGINT, or SIGTERM through Interrupted
-        signum = exc.signum if isinstance(exc, Interrupted) else int(signal.SIGINT)
-        if debug:
-            traceback.print_exc()
-        hint = getattr(a, "resume_hint", "re-run the same command")
-        print(f"{cmd}: stopped by {signal.Signals(signum).name}; {hint}", file=sys.stderr)
-        return 128 + signum
-    except (NCSError, NCSValueError) as exc:
-        if debug:
-            traceback.print_exc()
-        print(f"{cmd}: {exc}", file=sys.stderr)
-        return int(getattr(exc, "exit_code", 2))
-    except SystemExit as exc:  # a subcommand's own usage message (a string): an input error
-        if isinstance(exc.code, str):
-            print(one_line(exc.code), file=sys.stderr)
-            return 2
-        raise
-    except BrokenPipeError:  # the reader of our output went away (e.g. | head)
-        try:
-            sys.stdout = open("/dev/null", "w")  # noqa: SIM115 - so that the exit's flush is quiet
-        except OSError:
-            pass
-        return 1
-    except OSError as exc:
-        if debug:
-            traceback.print_exc()
-        what = f"{exc.filename}: " if exc.filename else ""
-        print(f"{cmd}: {what}{exc.strerror or exc}" + (f" (errno {exc.errno})" if exc.errno else ""), file=sys.stderr)
-        return 1
-    except Exception as exc:  # noqa: BLE001 - the last resort: one line, the traceback on request
-        if debug:
-            traceback.print_exc()
-        kind = type(exc).__name__
-        code = int(getattr(exc, "exit_code", 1))
-        msg = one_line(exc) or kind
-        if getattr(exc, "exit_code", None) is not None or type(exc).__module__.startswith("ncs"):
-            print(f"{cmd}: {msg}", file=sys.stderr)
-        else:
-            print(f"{cmd}: internal error: {kind}: {msg} (run with --debug for the traceback)", file=sys.stderr)
-        return code
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    p.set_defaults(func=cmd_simulate, precheck=check_loop_options,
+                   resume_hint="nothing was written; re-run the command")

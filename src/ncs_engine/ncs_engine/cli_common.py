@@ -11,7 +11,9 @@ import argparse
 
 from ncs_controller import OustaloupOptions
 from ncs_core import TimeGrid
+from ncs_core import loop_schema as ls
 from ncs_core.errors import NCSUsageError, NCSValueError
+from ncs_core.loop_schema import Field
 from ncs_netem import ChannelSpec, NetworkSpec
 from ncs_netem import delay as dl
 from ncs_plant import PRESETS, TransferFunction, preset
@@ -63,42 +65,77 @@ def add_loop_args(p: argparse.ArgumentParser) -> None:
     LOOP_DESTS = tuple(dict.fromkeys(LOOP_DESTS + tuple(act.dest for act in new)))
 
 
+def _help(f: Field, text: str | None = None) -> str:
+    """``--help`` of a loop field: its help (or ``text``), unit and default, from the loop table."""
+    text = f.description if text is None else text
+    if f.default is None or f.kind == "bool":
+        return text
+    d = " ".join(format(x, "g") for x in f.default) if isinstance(f.default, list) else \
+        (format(f.default, "g") if isinstance(f.default, (int, float)) else f.default)
+    return f"{text} (default {d})".replace("%", "%%")
+
+
+def _add_field(g, flag: str, key: str, help: str | None = None, **kw) -> None:
+    """``flag`` for loop field ``key``: its type, default, choices and help from the loop table."""
+    f = ls.LOOP[key]
+    typ = {"real": float, "integer": int, "reals": float, "pair": float}.get(f.kind)
+    if typ is not None:
+        kw.setdefault("type", typ)
+    if f.kind == "reals":
+        kw.setdefault("nargs", "+")
+    if f.kind == "pair":
+        kw.setdefault("nargs", 2)
+    if f.choices:
+        kw.setdefault("choices", f.choices)
+    kw.setdefault("default", tuple(f.default) if isinstance(f.default, list) else f.default)
+    g.add_argument(flag, help=_help(f, help), **kw)
+
+
 def _add_loop_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("plant")
-    g.add_argument("--plant", default="P1", choices=PRESETS, help="paper plant preset (default P1)")
-    g.add_argument("--num", type=float, nargs="+", help="numerator coefficients, highest power first")
-    g.add_argument("--den", type=float, nargs="+", help="denominator coefficients (with --num)")
-    g.add_argument("--plant-delay", type=float, help="transport delay L [s] (with --num/--den)")
-    g.add_argument("--disturbance", metavar="SIZE@T", help="step load disturbance at the plant input, e.g. 1@20")
+    _add_field(g, "--plant", "plant", "paper plant preset", choices=PRESETS)
+    _add_field(g, "--num", "num", "numerator coefficients of a custom plant, highest power first")
+    _add_field(g, "--den", "den", "denominator coefficients (with --num)")
+    _add_field(g, "--plant-delay", "delay", "transport delay L of a custom plant [s] (with --num/--den)")
+    g.add_argument("--disturbance", metavar="SIZE@T", help="step load disturbance of SIZE added at the plant input "
+                   f"from T [{ls.LOOP['disturbance_start'].unit}], e.g. 1@20 (default none)")
     g = p.add_argument_group("controller realisation")
-    g.add_argument("--oustaloup-N", type=int, default=2, help="Oustaloup filters of order 2N+1 (default 2)")
-    g.add_argument("--band", type=float, nargs=2, default=(1e-2, 1e2), metavar=("WB", "WH"),
-                   help="Oustaloup band [rad/s] (default 0.01 100)")
-    g.add_argument("--fractional", choices=("split", "direct"), default="split",
-                   help="split: exact integer parts + Oustaloup remainder (default); direct: all Oustaloup")
-    g.add_argument("--derivative-filter", type=float, help="pole of an integer derivative [rad/s] (default WH)")
-    g.add_argument("--method", choices=("zoh", "tustin"), default="zoh", help="controller discretisation")
+    _add_field(g, "--oustaloup-N", "oustaloup_N")
+    _add_field(g, "--band", "band", metavar=("WB", "WH"))
+    _add_field(g, "--fractional", "fractional")
+    _add_field(g, "--derivative-filter", "derivative_filter")
+    _add_field(g, "--method", "method")
     g = p.add_argument_group("network (both paths unless --*-sc / --*-ca given)")
     g.add_argument("--no-network", action="store_true", help="ideal paths: no delay, no loss")
-    g.add_argument("--delay", default="uniform:0:0.1",
-                   help="delay law: 0.05 | uniform:LO:HI | normal:MEAN:STD:LO:HI | exponential:SCALE:LO:HI | "
-                        "gamma:K:THETA:LO:HI | weibull:K:LAMBDA:LO:HI | lognormal:MU:SIGMA:LO:HI | trace:FILE")
-    g.add_argument("--delay-sc", help="sensor->controller delay law")
-    g.add_argument("--delay-ca", help="controller->actuator delay law")
-    g.add_argument("--drop", type=float, default=0.1, help="packet drop probability (default 0.1)")
-    g.add_argument("--drop-sc", type=float)
-    g.add_argument("--drop-ca", type=float)
-    g.add_argument("--no-tso", action="store_true", help="no time-stamp ordered buffers at the receivers")
-    g.add_argument("--arrival", choices=("exclusive", "inclusive"), default="exclusive",
-                   help="when a packet counts as arrived relative to the grid (docs/modelling.md)")
+    delay, drop, tso = (ls.LOOP[k] for k in ("delay_sc", "drop_sc", "tso_sc"))
+    _add_field(g, "--delay", "delay_sc", "delay law of both paths: 0.05 | uniform:LO:HI | normal:MEAN:STD:LO:HI | "
+            "exponential:SCALE:LO:HI | gamma:K:THETA:LO:HI | weibull:K:LAMBDA:LO:HI | lognormal:MU:SIGMA:LO:HI | "
+            "trace:FILE")
+    g.add_argument("--delay-sc", help=ls.LOOP["delay_sc"].help.split(" (")[0] + " (default --delay)")
+    g.add_argument("--delay-ca", help=ls.LOOP["delay_ca"].help.split(" (")[0] + " (default --delay)")
+    _add_field(g, "--drop", "drop_sc", "packet drop probability of both paths")
+    g.add_argument("--drop-sc", type=float, help=ls.LOOP["drop_sc"].help + " (default --drop)")
+    g.add_argument("--drop-ca", type=float, help=ls.LOOP["drop_ca"].help + " (default --drop)")
+    g.add_argument("--no-tso", action="store_true", dest="no_tso",
+                   help="no time-stamp ordered buffers at the receivers (default: "
+                        f"{'buffers' if tso.default else 'none'})")
+    _add_field(g, "--arrival", "arrival")
     g = p.add_argument_group("timing and cost")
-    g.add_argument("--Ts", type=float, default=0.01, help="sampling period [s]")
-    g.add_argument("--h", type=float, default=0.001, help="plant internal step [s]")
-    g.add_argument("--horizon", type=float, default=40.0, help="horizon T [s]")
-    g.add_argument("--setpoint", type=float, default=1.0)
-    g.add_argument("--w1", type=float, default=1.0, help="ITAE weight")
-    g.add_argument("--w2", type=float, default=1.0, help="ISCO weight")
-    g.add_argument("--isco-signal", choices=("commanded", "applied"), default="commanded")
+    _add_field(g, "--Ts", "Ts")
+    _add_field(g, "--h", "h")
+    _add_field(g, "--horizon", "horizon")
+    _add_field(g, "--setpoint", "setpoint")
+    _add_field(g, "--w1", "w1")
+    _add_field(g, "--w2", "w2")
+    _add_field(g, "--isco-signal", "isco_signal")
+
+
+#: The loop field each loop option sets (``--delay`` and ``--drop``: both paths).
+OPTION_FIELDS = {"plant": "plant", "num": "num", "den": "den", "plant_delay": "delay", "oustaloup_N": "oustaloup_N",
+                 "band": "band", "fractional": "fractional", "derivative_filter": "derivative_filter",
+                 "method": "method", "delay": "delay_sc", "drop": "drop_sc", "arrival": "arrival", "Ts": "Ts",
+                 "h": "h", "horizon": "horizon", "setpoint": "setpoint", "w1": "w1", "w2": "w2",
+                 "isco_signal": "isco_signal"}
 
 
 _NETWORK_DESTS = ("delay", "delay_sc", "delay_ca", "drop", "drop_sc", "drop_ca", "no_tso")
@@ -162,7 +199,7 @@ class _option:
 def loop_from_args(a: argparse.Namespace) -> LoopSpec:
     check_loop_args(a)
     if a.num is not None:
-        plant = TransferFunction(a.num, a.den, a.plant_delay or 0.0, name="custom")
+        plant = TransferFunction(a.num, a.den, a.plant_delay, name="custom")
     else:
         plant = preset(a.plant)
     if a.no_network:
@@ -176,7 +213,7 @@ def loop_from_args(a: argparse.Namespace) -> LoopSpec:
             with _option(d_opt):
                 law = dl.parse(d)
             with _option(p_opt):
-                return ChannelSpec(law, p, not a.no_tso, a.arrival)
+                return ChannelSpec(law, p, ls.default(f"tso_{path}") and not a.no_tso, a.arrival)
         net = NetworkSpec(ch("sc"), ch("ca"))
     dist = parse_disturbance(a.disturbance)
     return LoopSpec(plant, net, TimeGrid(a.Ts, a.h, a.horizon), a.setpoint, dist,

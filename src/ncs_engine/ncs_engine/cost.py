@@ -18,19 +18,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from ncs_core import validate as v
+from ncs_core.loop_schema import default
 
 METRIC_FIELDS = ("J", "ITAE", "ISCO", "IAE", "ISE", "ITSE", "ISTES", "t_diverged")
 
 
 @dataclass(frozen=True)
 class CostSpec:
-    """Weights, ISCO signal and divergence penalty (paper: w1 = w2 = 1)."""
+    """Weights, ISCO signal and divergence penalty (defaults: :data:`ncs_core.loop_schema.LOOP`,
+    the paper's w1 = w2 = 1)."""
 
-    w1: float = 1.0
-    w2: float = 1.0
-    isco_signal: str = "commanded"
-    divergence_bound: float = 1e3
-    penalty: float = 1e5
+    w1: float = default("w1")
+    w2: float = default("w2")
+    isco_signal: str = default("isco_signal")
+    divergence_bound: float = default("divergence_bound")
+    penalty: float = default("penalty")
 
     def __post_init__(self) -> None:
         v.nonneg("w1", self.w1)

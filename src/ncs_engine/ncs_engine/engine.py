@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 from typing import Iterable, Sequence
 
-import numba
 import numpy as np
 
 from ncs_controller import DiscreteController
@@ -22,8 +21,8 @@ from ncs_core.errors import NCSTypeError, NCSValueError
 from ncs_netem import path_arrays
 from ncs_plant import DiscretePlant, PeriodResponse
 
-from . import lockstep
-from .kernel import N_METRICS, run_lanes
+from . import kernel
+from .kernel import N_METRICS
 from .loop import LoopSpec
 from .result import EpisodeBatch
 
@@ -108,7 +107,7 @@ def resource_estimate(loop: LoopSpec, lanes: int, record: bool = False, threads:
     """
     g = loop.grid
     m, K = g.m, g.n_samples
-    threads = numba.get_num_threads() if threads is None else threads
+    threads = kernel.threads() if threads is None else threads
     parts = {"period": 8.0 * (3 * (m + 1) * m + 8 * (m + 1)),
              "schedule": threads * 8.0 * (20 * (K + 2) + 8 * m),
              "lanes": float(lanes) * (320.0 + (8.0 * (3 * K + 1) if record else 0.0))}
@@ -156,12 +155,20 @@ def _remember(cache: dict, key, make):
     return hit
 
 
-def _plant(loop: LoopSpec) -> DiscretePlant:
+def discrete_plant(loop: LoopSpec) -> DiscretePlant:
+    """The loop's plant discretised on its tick ``h`` (kept by value: loops that differ only in
+    their network share one)."""
     return _remember(_PLANTS, _plant_key(loop), lambda: DiscretePlant.from_tf(loop.plant, loop.grid.h))
 
 
-def _period(loop: LoopSpec) -> PeriodResponse:
-    return _remember(_PERIODS, _plant_key(loop) + (loop.grid.m,), lambda: PeriodResponse.of(_plant(loop), loop.grid.m))
+#: The former private name, kept for callers outside the engine (tests/test_loop_network.py).
+_plant = discrete_plant
+
+
+def period_response(loop: LoopSpec) -> PeriodResponse:
+    """The plant's responses over one sampling period of the loop's grid (kept by value)."""
+    return _remember(_PERIODS, _plant_key(loop) + (loop.grid.m,),
+                     lambda: PeriodResponse.of(discrete_plant(loop), loop.grid.m))
 
 
 @functools.lru_cache(maxsize=4096)
@@ -203,7 +210,7 @@ def pack_controllers(ctrls: list[DiscreteController]) -> tuple[np.ndarray, ...]:
 
 def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | Iterable[int] = 0,
              record: bool = False, full_metrics: bool = True, use_lockstep: bool = True) -> EpisodeBatch:
-    """Run one episode per (params row, seed) on the compiled kernel.
+    """Run one episode per (params row, seed) on the compiled kernel (:mod:`ncs_engine.kernel`).
 
     Parameters
     ----------
@@ -217,8 +224,8 @@ def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | 
     full_metrics : bool
         Also integrate IAE, ISE, ITSE and ISTES (J needs only ITAE and ISCO; tuning turns this off).
     use_lockstep : bool
-        Let the lock-step C kernel (:mod:`ncs_engine.lockstep`) run the batch where it applies;
-        False keeps it on the numba kernel. The numbers are the same either way.
+        Let the kernel's lock-step path (:mod:`ncs_engine.kernel`) run the batch where it applies;
+        False keeps it on the general path. The numbers are the same either way.
     """
     if not isinstance(loop, LoopSpec):
         raise v.NCSTypeError("loop", "a LoopSpec", loop)
@@ -244,37 +251,19 @@ def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[Discr
 
     ``use_lockstep``: as in :func:`simulate`.
     """
-    plant = _plant(loop)
+    plant = discrete_plant(loop)
     g = loop.grid
-    Ad, Bd, Cd, Dd, cmodal = pack_controllers(ctrls)
+    packed = pack_controllers(ctrls)
     sc, ca = path_arrays(loop.network)
     L, K = s.size, g.n_samples
     metrics = np.empty((L, N_METRICS))
     counts = np.empty((L, 2, 5), np.int64)
-    shape = (L, K) if record else (1, 1)
-    rec_y = np.empty((L, K + 1) if record else (1, 1))
-    rec_u = np.empty(shape)
-    rec_ua = np.empty(shape)
-    c = loop.cost
-    pr = _period(loop)
+    traces = (np.empty((L, K + 1)), np.empty((L, K)), np.empty((L, K))) if record else None
     by_seed = np.argsort(s, kind="stable")  # lanes of one seed share its drawn schedule
-    if (use_lockstep and lockstep.library() is not None
-            and lockstep.accepts(plant, pr, g, sc, ca, loop.disturbance_tick, full_metrics, record, cmodal)):
-        ctl = lockstep.controller_rows(Ad, Bd, Cd, Dd)
-        if ctl is not None:
-            lockstep.run(plant, pr, g, sc, ca, loop, s, by_seed, cidx, ctl, numba.get_num_threads(), metrics, counts)
-            return EpisodeBatch(loop, p, s, metrics, counts)
-    run_lanes(s, by_seed, pr.Pm, pr.CP, pr.CYab, pr.CYoff, pr.Sab_m, pr.Send, plant.C, plant.D, plant.d, plant.modal,
-              pr.W0P, pr.W1P, pr.MP, pr.W0ab, pr.W1ab, pr.Mres, pr.W0off, pr.W1off, pr.Moff, pr.Xeq,
-              Ad, Bd, Cd, Dd, cmodal, cidx,
-              g.m, K, g.h, g.Ts,
-              sc.drop_threshold, sc.qtable, sc.trace, sc.tso, sc.stream, sc.exclusive,
-              ca.drop_threshold, ca.qtable, ca.trace, ca.tso, ca.stream, ca.exclusive,
-              float(loop.setpoint), float(loop.disturbance.size), loop.disturbance_tick,
-              c.w1, c.w2, c.isco_signal == "applied", c.divergence_bound, c.penalty, full_metrics,
-              metrics, counts, record, rec_y, rec_u, rec_ua)
+    kernel.run(plant, period_response(loop), g, sc, ca, loop, s, by_seed, cidx, packed, full_metrics, record,
+               metrics, counts, traces, use_lockstep)
     batch = EpisodeBatch(loop, p, s, metrics, counts)
     if record:
         batch.t = np.arange(K + 1) * g.Ts
-        batch.y, batch.u, batch.u_applied = rec_y, rec_u, rec_ua
+        batch.y, batch.u, batch.u_applied = traces
     return batch

@@ -1,610 +1,468 @@
-"""The compiled episode kernel: one lane at a time, one sampling period per step, lanes in parallel.
+"""The engine's compiled kernel: one C library, built at set-up, with a typed interface.
 
-It composes the objects of the model packages: the plant's :class:`~ncs_plant.PeriodResponse`
-(the responses of :class:`~ncs_plant.DiscretePlant` over one sampling period), each lane's
-:class:`~ncs_controller.DiscreteController` matrices, and the channel schedule functions of
-:mod:`ncs_netem.channel` (called, not re-implemented).
+The library (``ncs_kernel.h``, ``general.c``, ``lockstep.c``, package data found with
+:mod:`importlib.resources`) composes the objects of the model packages: the plant's
+:class:`~ncs_plant.PeriodResponse`, each lane's :class:`~ncs_controller.DiscreteController`
+matrices and the network rules of :mod:`ncs_netem.channel` (random stream, delay quantile, TSO
+acceptance), which it writes again in C; ``tests/test_kernel.py`` ties each C rule to that one
+Python definition. It has two paths with the same numbers:
 
-Per lane the network's timing is drawn first (it does not depend on signal values) and turned
-into what each sampling period needs (:func:`_instants`: the measurement the controller holds,
-the first command to reach the plant in the period and its tick offset), so the loop does not
-search. Then the lane is stepped period by period: sensor sample, controller, the input steps
-that land in the period, the plant's end state from the period responses (one update per
-period instead of ``m`` dependent ticks) and the cost of the period's ticks.
+* the **general path** (``general.c``): any batch :func:`ncs_engine.simulate` accepts, one lane
+  at a time (any plant order, any controller, TSO buffer or not, the load disturbance, all
+  metrics, recorded traces, divergence);
+* the **lock-step path** (``lockstep.c``, machines with AVX2): the paper's common case
+  (:func:`lockstep_accepts`), four lanes per vector, bit for bit the general path's numbers.
 
-The cost: with all metrics, or when more than one input step lands in the period, the output of
-every tick is formed and its cost added (one partial sum per tick position). For J alone, a
-period whose error cannot change sign (its distance from zero at the first tick exceeds a bound
-on how far the output can move in the period) has a time-weighted absolute error that is the
-signed one, a linear function of the period's inputs with precomputed weights; the ticks are
-then not formed at all. The result differs from the tick-by-tick sum by rounding only (tests
-compare both with the packet-level reference loop).
+Inputs go to C as one :class:`KernelInputs` (a :class:`ctypes.Structure` mirroring the C struct
+``NcsInputs`` field for field), outputs as one :class:`KernelOutputs`; the metrics table's
+columns are named by :class:`Metric`. The calls release the GIL (ctypes) and run on a thread
+pool of :func:`threads` threads (``NCS_THREADS``, default the CPU count); lane ``i``'s arithmetic
+does not depend on the batch, its order or the threads.
 
-The common case (one or two modal plant states, a modal controller, J only) runs in
-:func:`_periods_small`, a loop small enough that its state stays in registers.
-
-Lanes never mix: lane ``i``'s arithmetic is the same whatever chunk or thread it runs in, so a
-seed gives the same trajectory bit for bit whatever the batch. A lane that diverges stops there
-(its cost is the divergence penalty).
-
-For the common case, :mod:`ncs_engine.lockstep` runs the same operations in C, four lanes per
-vector, with the same numbers bit for bit; a change here must be made there too
-(``tests/test_lockstep.py`` compares the two).
+The library is built by ``python -m ncs_engine.build`` (run by ``scripts/setup.sh``) or on first
+use, with the system's C compiler (``$CC`` or ``cc``) and :func:`flags` (``-ffp-contract=off``, no
+fast-math: every operation rounds as written; ``-mavx2`` where the CPU has it, else the library is
+built without the lock-step path and the general path runs everything, with the same numbers).
+It is kept under a name made of the digest of the sources, the flags and the compiler
+(:func:`build_key`), in the first writable of :func:`cache_dirs`, so a changed source is rebuilt
+by the next run with nothing to run by hand. ``NCS_LOCKSTEP=0`` keeps every batch on the general
+path.
 """
 from __future__ import annotations
 
+import ctypes
+import functools
+import hashlib
+import os
+import subprocess
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from enum import IntEnum
+from importlib import resources
+from pathlib import Path
+
 import numpy as np
-from numba import njit, prange
 
-from ncs_netem.channel import packet_arrivals, receiver_events
+from ncs_core.errors import NCSRuntimeError
 
-#: Digest of the compiled callees' sources (:mod:`ncs_core.compiled`): renewed by
-#: ``scripts/restamp_compiled.py`` whenever they change, so that numba's cache of this file is not
-#: reused with their old code.
-CALLEES_SHA256 = "0687ef9784591705b196901cebcad81a75949432a21d2cdeaa95c9ea33beb170"
+from .cost import METRIC_FIELDS
 
-BIG = np.int64(1) << np.int64(62)
-#: The closed-form ITAE of a period is used when |e| at its first tick exceeds SAFE x the bound on
-#: how far the output moves in it (the margin covers the rounding of the bound itself; an error
-#: already at rounding level contributes below 1e-12 of J either way).
-SAFE = 1.0 + 1e-9
-N_METRICS = 8
-#: Lanes per parallel work item (buffers are allocated, and a schedule shared, within one).
-CHUNK = 16
+#: The library's source files (package data of ``ncs_engine``).
+SOURCES = ("ncs_kernel.h", "general.c", "lockstep.c")
+#: The files compiled (the header is included by both).
+UNITS = ("general.c", "lockstep.c")
+BASE_FLAGS = ("-O3", "-ffp-contract=off", "-shared", "-fPIC")
+#: Lanes per call of the lock-step path (one thread's share is split into calls of this size).
+CALL_LANES = 256
 
 
-@njit(cache=True, inline="always")
-def _floor_div(a, fm, inv_m):
-    """``a // m`` for ``0 <= a < 2**50`` without a division: the product with ``1/m`` is within
-    one of the quotient, and two comparisons correct it."""
-    m = np.int64(fm)
-    q = np.int64(np.float64(a) * inv_m)
-    q = q + 1 if (q + 1) * m <= a else q
-    return q - 1 if q * m > a else q
+class Metric(IntEnum):
+    """Columns of the kernel's metrics table (:data:`ncs_engine.cost.METRIC_FIELDS`)."""
+
+    J = 0
+    ITAE = 1
+    ISCO = 2
+    IAE = 3
+    ISE = 4
+    ITSE = 5
+    ISTES = 6
+    T_DIVERGED = 7  # -1 for a lane that did not diverge
 
 
-@njit(cache=True)
-def _instants(m, K, d, sc_t, sc_qi, ca_t, ca_qi, n_ca, sched, ovt):
-    """Turn the receivers' events into what each sampling period needs, without searching.
-
-    ``sched[k, 0]``: 1 + the stamp of the measurement the controller holds at instant ``k``
-    (0: none yet). ``sched[k, 1], sched[k, 2]``: the first command to reach the plant (after the
-    transport delay ``d``) inside period ``k``: tick offset and stamp, or ``m, -1`` if none.
-    Later ones in the same period go to ``ovt`` rows ``(k, offset, stamp)`` in order, ended by a
-    row with ``k = BIG``; ``sched[k, 3]`` is 1 for a period with such rows (the caller also sets
-    it for the period where the load disturbance starts).
-    """
-    fm = np.float64(m)
-    inv_m = 1.0 / fm
-    for k in range(K):
-        sched[k, 0] = -1
-        sched[k, 1] = m
-        sched[k, 2] = -1
-        sched[k, 3] = 0
-    i = 0
-    while sc_t[i] < BIG:
-        q = sc_qi[i]
-        kk = _floor_div(sc_t[i] + m - 1, fm, inv_m)  # first instant at or after the arrival tick
-        if kk < K:
-            sched[kk, 0] = q + 1  # events are in tick order: the last one of an instant wins
-        i += 1
-    prev = np.int64(0)
-    for k in range(K):
-        hk = sched[k, 0]
-        prev = hk if hk >= 0 else prev
-        sched[k, 0] = prev
-    n_ov = 0
-    prev_k = np.int64(-1)
-    for i in range(n_ca):
-        q = ca_qi[i]
-        tp = ca_t[i] + d
-        kp = _floor_div(tp, fm, inv_m)
-        if kp >= K:
-            break
-        off = tp - kp * m
-        if kp != prev_k:
-            sched[kp, 1] = off
-            sched[kp, 2] = q
-            prev_k = kp
-        else:
-            ovt[n_ov, 0] = kp
-            ovt[n_ov, 1] = off
-            ovt[n_ov, 2] = q
-            sched[kp, 3] = 1
-            n_ov += 1
-    ovt[n_ov, 0] = BIG
+N_METRICS = len(Metric)
+assert tuple(m.name.lower() for m in Metric) == tuple(f.lower() for f in METRIC_FIELDS)
 
 
-@njit(cache=True, inline="always")
-def _add_step(nx, m, CYoff, Send, yb, xn, off, dv):
-    """Add a step ``dv`` of the plant input at tick offset ``off`` to the period's output and end state."""
-    for i in range(off, m):
-        yb[i] += CYoff[off, i] * dv
-    for j in range(nx):
-        xn[j] += Send[off, j] * dv
+_THREADS: list[int | None] = [None]
 
 
-@njit(cache=True)
-def _periods_small(K, m, h, Ts, r, y_bound, Dp, two, sp, W0ab, W1ab, CYab, CYoff, CP, offtab,
-                   sched, ovt, ysx, uc, a_itae, idx, yb, dd, nc, cdg, csub, cb, cc, xc,
-                   k_dist, o_dist, dist_size):
-    """The period loop for the common case, kept small so that its state stays in registers:
-    a modal plant of one or two states (``two``) whose modes all have an equilibrium, a
-    bidiagonal (modal) controller, J only. Same arithmetic as the general loop of
-    :func:`_run_lane`. ``sp[j]`` holds state ``j``'s ``C, CP[0], MP, Xeq, W0P, W1P, Phi^m, Sab_m``.
-    Returns ``(t_div, ua, dist_on, x0, x1, s_isco, s_itae_lin)``."""
-    c_0, cp0_0, mp_0, xq_0 = sp[0, 0], sp[0, 1], sp[0, 2], sp[0, 3]
-    w0_0, w1_0, pm_0, sab_0 = sp[0, 4], sp[0, 5], sp[0, 6], sp[0, 7]
-    c_1, cp0_1, mp_1, xq_1 = sp[1, 0], sp[1, 1], sp[1, 2], sp[1, 3]
-    w0_1, w1_1, pm_1, sab_1 = sp[1, 4], sp[1, 5], sp[1, 6], sp[1, 7]
-    x0 = 0.0
-    x1 = 0.0
-    ua = 0.0
-    dist_on = 0.0
-    s_isco = 0.0
-    s_itae_lin = 0.0
-    mm1 = 0.5 * m * (m - 1)
-    p_ov = 0
-    small = nc <= 2
-    diag_c = True
-    for i in range(nc):
-        diag_c = diag_c and csub[i] == 0.0
-    mid = (not small) and diag_c and nc <= 12
-    cz = np.zeros((3, 12))
-    if mid:
-        for i in range(nc):
-            cz[0, i] = cdg[i]
-            cz[1, i] = cb[i]
-            cz[2, i] = cc[i]
-    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = (
-        cz[0, 0], cz[0, 1], cz[0, 2], cz[0, 3], cz[0, 4], cz[0, 5],
-        cz[0, 6], cz[0, 7], cz[0, 8], cz[0, 9], cz[0, 10], cz[0, 11])
-    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = (
-        cz[1, 0], cz[1, 1], cz[1, 2], cz[1, 3], cz[1, 4], cz[1, 5],
-        cz[1, 6], cz[1, 7], cz[1, 8], cz[1, 9], cz[1, 10], cz[1, 11])
-    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11 = (
-        cz[2, 0], cz[2, 1], cz[2, 2], cz[2, 3], cz[2, 4], cz[2, 5],
-        cz[2, 6], cz[2, 7], cz[2, 8], cz[2, 9], cz[2, 10], cz[2, 11])
-    z0 = z1 = z2 = z3 = z4 = z5 = z6 = z7 = z8 = z9 = z10 = z11 = 0.0
-    xa = 0.0
-    xb = 0.0
-    ca0 = cdg[0] if nc > 0 else 0.0
-    ca2 = cb[0] if nc > 0 else 0.0
-    ca3 = cc[0] if nc > 0 else 0.0
-    cb0 = cdg[1] if nc > 1 else 0.0
-    cb1 = csub[1] if nc > 1 else 0.0
-    cb2 = cb[1] if nc > 1 else 0.0
-    cb3 = cc[1] if nc > 1 else 0.0
-    for k in range(K):
-        vp = ua + dist_on
-        y = Dp * vp + c_0 * x0
-        if two:
-            y += c_1 * x1
-        if abs(y) > y_bound or not np.isfinite(y):
-            return k * Ts, ua, dist_on, x0, x1, s_isco, s_itae_lin
-        ysx[k + 1] = y
-        e = r - ysx[sched[k, 0]]
-        if small:  # up to two states (integer PID): in registers, same arithmetic
-            u = dd * e + ca3 * xa + cb3 * xb
-            xb = cb0 * xb + cb1 * xa + cb2 * e
-            xa = ca0 * xa + ca2 * e
-        elif mid:  # up to twelve diagonal states (FOPID with 5th-order filters): in registers
-            u = dd * e + (((c0 * z0 + c1 * z1) + (c2 * z2 + c3 * z3))
-                          + ((c4 * z4 + c5 * z5) + (c6 * z6 + c7 * z7))
-                          + ((c8 * z8 + c9 * z9) + (c10 * z10 + c11 * z11)))
-            z0 = a0 * z0 + b0 * e
-            z1 = a1 * z1 + b1 * e
-            z2 = a2 * z2 + b2 * e
-            z3 = a3 * z3 + b3 * e
-            z4 = a4 * z4 + b4 * e
-            z5 = a5 * z5 + b5 * e
-            z6 = a6 * z6 + b6 * e
-            z7 = a7 * z7 + b7 * e
-            z8 = a8 * z8 + b8 * e
-            z9 = a9 * z9 + b9 * e
-            z10 = a10 * z10 + b10 * e
-            z11 = a11 * z11 + b11 * e
-        else:
-            u = dd * e
-            for i in range(nc):
-                u += cc[i] * xc[i]
-            for i in range(nc - 1, 0, -1):
-                xc[i] = cdg[i] * xc[i] + csub[i] * xc[i - 1] + cb[i] * e
-            if nc > 0:
-                xc[0] = cdg[0] * xc[0] + cb[0] * e
-        uc[k] = u
-        s_isco += u * u
-        off = sched[k, 1]
-        q = sched[k, 2]
-        u_new = uc[max(q, 0)]
-        u_new = u_new if q >= 0 else ua
-        dv = u_new - ua
-        ua = u_new
-        tf0 = np.float64(k * m)
-        if sched[k, 3]:
-            # rare: more commands land in this period, or the disturbance starts in it; build
-            # every tick's output (superposition of the steps), then cost it
-            for i in range(m):
-                yi = CYab[i] * vp + CYoff[off, i] * dv + CP[i, 0] * x0
-                if two:
-                    yi += CP[i, 1] * x1
-                yb[i] = yi
-            n0 = pm_0 * x0 + sab_0 * vp + offtab[off, 4] * dv
-            n1 = pm_1 * x1 + sab_1 * vp + offtab[off, 5] * dv
-            while ovt[p_ov, 0] == k:
-                o2 = ovt[p_ov, 1]
-                u_new = uc[ovt[p_ov, 2]]
-                dv2 = u_new - ua
-                ua = u_new
-                for i in range(o2, m):
-                    yb[i] += CYoff[o2, i] * dv2
-                n0 += offtab[o2, 4] * dv2
-                n1 += offtab[o2, 5] * dv2
-                p_ov += 1
-            if k == k_dist:
-                for i in range(o_dist, m):
-                    yb[i] += CYoff[o_dist, i] * dist_size
-                n0 += offtab[o_dist, 4] * dist_size
-                n1 += offtab[o_dist, 5] * dist_size
-                dist_on = dist_size
-            for i in range(m):
-                a_itae[i] += ((tf0 + idx[i]) * h) * abs(r - yb[i])
-            x0 = n0
-            x1 = n1
-            continue
-        # J only: if the error cannot change sign inside the period (its distance from zero at
-        # the first tick exceeds how far the output can move), its time-weighted absolute
-        # integral is the signed one, a linear function of the period's inputs (no tick loop)
-        y0 = CYab[0] * vp + offtab[off, 0] * dv + cp0_0 * x0
-        bound = offtab[off, 1] * abs(dv) + mp_0 * abs(x0 - xq_0 * vp)
-        s0 = W0ab * vp + offtab[off, 2] * dv + w0_0 * x0
-        s1 = W1ab * vp + offtab[off, 3] * dv + w1_0 * x0
-        if two:
-            y0 += cp0_1 * x1
-            bound += mp_1 * abs(x1 - xq_1 * vp)
-            s0 += w0_1 * x1
-            s1 += w1_1 * x1
-        e0 = r - y0
-        if abs(e0) > SAFE * bound:
-            sig = r * (m * tf0 + mm1) - (tf0 * s0 + s1)
-            s_itae_lin += sig if e0 > 0.0 else -sig
-        else:
-            for i in range(m):
-                yi = CYab[i] * vp + CYoff[off, i] * dv + CP[i, 0] * x0
-                if two:
-                    yi += CP[i, 1] * x1
-                a_itae[i] += ((tf0 + idx[i]) * h) * abs(r - yi)
-        if two:
-            x1 = pm_1 * x1 + sab_1 * vp + offtab[off, 5] * dv
-        x0 = pm_0 * x0 + sab_0 * vp + offtab[off, 4] * dv
-    return -1.0, ua, dist_on, x0, x1, s_isco, s_itae_lin
+def set_threads(n: int | None) -> int | None:
+    """Run the kernel on ``n`` threads from now on in this process (None: back to :func:`threads`'
+    default); returns the previous setting."""
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise NCSRuntimeError(f"kernel threads: expected a positive integer or None, got {n!r}")
+    old, _THREADS[0] = _THREADS[0], n
+    return old
 
 
-@njit(cache=True)
-def _run_lane(lane, new_sched, seeds,
-              Pm, CP, CYab, CYoff, Sab_m, Send, Cp, Dp, d, p_modal,
-              W0P, W1P, MP, W0ab, W1ab, Mres, W0off, W1off, Moff, Xeq,
-              Ad, Bd, Cd, Dd, c_modal, cidx,
-              m, K, h, Ts,
-              sc_thr, sc_q, sc_tr, sc_tso, sc_stream, sc_ex,
-              ca_thr, ca_q, ca_tr, ca_tso, ca_stream, ca_ex,
-              r, dist_size, dist_tick,
-              w1, w2, isco_applied, y_bound, penalty, full,
-              metrics, counts, rec, rec_y, rec_u, rec_ua,
-              keys, order, cnt, cnt2, sc_t, sc_qi, ca_t, ca_qi, sched, ovt, offtab, sp,
-              ysx, uc, x, xn, yb, xc, xcn, cdg, csub, cb, cc, idx, a_itae, a_iae, a_ise, a_itse, a_istes):
-    nx = Pm.shape[0]
-    nc = Ad.shape[1]
-    n_ticks = K * m
-    T = K * Ts
-    # ---- network schedules (value independent; kept from the previous lane if same seed) ----
-    # cnt2: rows 0, 1 the two paths' counts, [2, 0] the number of command events
-    if new_sched:
-        seed = seeds[lane]
-        packet_arrivals(seed, sc_stream, K, m, h, sc_thr, sc_q, sc_tr, keys)
-        receiver_events(keys, K, n_ticks, sc_tso, sc_ex, sc_t, sc_qi, cnt, order)
-        for i in range(5):
-            cnt2[0, i] = cnt[i]
-        packet_arrivals(seed, ca_stream, K, m, h, ca_thr, ca_q, ca_tr, keys)
-        cnt2[2, 0] = receiver_events(keys, K, n_ticks, ca_tso, ca_ex, ca_t, ca_qi, cnt, order)
-        for i in range(5):
-            cnt2[1, i] = cnt[i]
-        _instants(m, K, d, sc_t, sc_qi, ca_t, ca_qi, cnt2[2, 0], sched, ovt)
-    n_ca = cnt2[2, 0]
-    for i in range(5):
-        counts[lane, 0, i] = cnt2[0, i]
-        counts[lane, 1, i] = cnt2[1, i]
+def threads() -> int:
+    """Threads the kernel runs on: :func:`set_threads`' setting, else ``NCS_THREADS`` if set (a
+    positive integer), else the CPU count."""
+    if _THREADS[0] is not None:
+        return _THREADS[0]
+    raw = os.environ.get("NCS_THREADS", "")
+    if raw.strip():
+        try:
+            n = int(raw)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise NCSRuntimeError(f"NCS_THREADS: expected a positive integer, got {raw!r}")
+        return n
+    return os.cpu_count() or 1
 
-    # ---- this lane's controller, in contiguous locals ----
-    ci = cidx[lane]  # this lane's controller (lanes with the same gains share one)
-    dd = Dd[ci]
-    modal_c = c_modal[ci]
-    for i in range(nc):
-        cdg[i] = Ad[ci, i, i]
-        csub[i] = Ad[ci, i, i - 1] if i > 0 else 0.0
-        cb[i] = Bd[ci, i]
-        cc[i] = Cd[ci, i]
 
-    # ---- the loop, period by period ----
-    x[:] = 0.0
-    xc[:] = 0.0
-    a_itae[:] = 0.0
-    if full:
-        a_iae[:] = 0.0
-        a_ise[:] = 0.0
-        a_itse[:] = 0.0
-        a_istes[:] = 0.0
-    ysx[0] = 0.0    # ysx[k + 1] = y[k]; ysx[0] = 0 is "no measurement yet"
-    ua = 0.0        # actuator value as the plant sees it (delayed by d)
-    dist_on = 0.0   # load disturbance at the plant input (delayed by d)
-    k_dist = (dist_tick + d) // m if dist_tick >= 0 else np.int64(-1)
-    o_dist = dist_tick + d - k_dist * m
-    if 0 <= k_dist < K:
-        sched[k_dist, 3] = 1  # the period where the disturbance starts takes the rare path
-    p_ov = 0
-    s_isco = 0.0
-    s_itae_lin = 0.0  # ITAE of the periods integrated in closed form (in units of h)
-    mm1 = 0.5 * m * (m - 1)
-    t_div = -1.0
-    # one or two modal states with equilibria, a modal controller, J only: the small loop
-    if (nx == 1 or nx == 2) and p_modal and Mres == 0.0 and modal_c and not full:
-        t_div, ua, dist_on, x0, x1, s_isco, s_itae_lin = _periods_small(
-            K, m, h, Ts, r, y_bound, Dp, nx == 2, sp, W0ab, W1ab, CYab, CYoff, CP, offtab,
-            sched, ovt, ysx, uc, a_itae, idx, yb, dd, nc, cdg, csub, cb, cc, xc,
-            k_dist, o_dist, dist_size)
-        x[0] = x0
-        if nx == 2:
-            x[1] = x1
-        K_loop = 0
+# ------------------------------------------------------------------------------------ build
+def source_dir() -> Path:
+    """The folder holding the kernel's sources, as a file-system path (package data)."""
+    return Path(str(resources.files("ncs_engine").joinpath(SOURCES[0]))).parent
+
+
+def source_bytes() -> bytes:
+    """The sources' contents, in :data:`SOURCES` order."""
+    root = resources.files("ncs_engine")
+    return b"".join(root.joinpath(name).read_bytes() for name in SOURCES)
+
+
+def cpu_has_avx2() -> bool:
+    """Whether this CPU has AVX2 (``/proc/cpuinfo``'s flags); ``NCS_KERNEL_AVX2=0`` says no."""
+    if os.environ.get("NCS_KERNEL_AVX2", "1") == "0":
+        return False
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx2" in line.split()
+    except OSError:
+        pass
+    return False
+
+
+def flags() -> tuple[str, ...]:
+    """The compiler flags: :data:`BASE_FLAGS`, plus ``-mavx2`` where the CPU has it."""
+    return BASE_FLAGS + (("-mavx2",) if cpu_has_avx2() else ())
+
+
+def compiler() -> tuple[str, str] | None:
+    """``(command, its first line of --version)``, or None if there is no working C compiler."""
+    cc = os.environ.get("CC", "cc")
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return cc, (out.stdout.splitlines() or [""])[0]
+
+
+def build_key(sources: bytes, build_flags: tuple[str, ...], compiler_version: str) -> str:
+    """The name of a build: a digest of the sources, the flags and the compiler."""
+    h = hashlib.sha256()
+    for part in (sources, " ".join(build_flags).encode(), compiler_version.encode()):
+        h.update(hashlib.sha256(part).digest())
+    return h.hexdigest()[:16]
+
+
+def cache_dirs() -> list[Path]:
+    """Where the built library is kept, first writable one wins: ``$NCS_KERNEL_CACHE`` if set,
+    else ``__pycache__`` beside the sources, else ``$XDG_CACHE_HOME/ncs-testbed``."""
+    if os.environ.get("NCS_KERNEL_CACHE"):
+        return [Path(os.environ["NCS_KERNEL_CACHE"])]
+    dirs = [source_dir() / "__pycache__"]
+    try:
+        dirs.append(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ncs-testbed")
+    except RuntimeError:  # no home directory: only the folder beside the sources
+        pass
+    return dirs
+
+
+def _build(cc: str, build_flags: tuple[str, ...], lib: Path) -> str | None:
+    """Compile into a temporary file beside ``lib``, then rename it (a build that is killed or
+    fails leaves nothing behind). Returns None, or why it failed (one line)."""
+    try:
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".ncs_kernel-", suffix=".so", dir=lib.parent)
+        os.close(fd)
+    except OSError as e:
+        return f"{lib.parent}: {e.strerror or e}"
+    try:
+        src = source_dir()
+        compile_flags = tuple(f for f in build_flags if f != "-shared")
+        with tempfile.TemporaryDirectory(dir=lib.parent, prefix=".ncs_kernel-") as objdir:
+            objs = [os.path.join(objdir, u + ".o") for u in UNITS]
+            # the units compile at once, each in its own process (the set-up's one-off cost halves on two cores)
+            procs = [subprocess.Popen([cc, *compile_flags, "-c", "-o", o, str(src / u)], stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, text=True) for u, o in zip(UNITS, objs)]
+            errs = [(p.communicate(timeout=300)[1], p.returncode) for p in procs]
+            for err, rc in errs:
+                if rc != 0:
+                    return (err.strip().splitlines() or [f"{cc} exited with {rc}"])[0]
+            r = subprocess.run([cc, *build_flags, "-o", tmp, *objs, "-lm"], capture_output=True, text=True,
+                               timeout=300)
+        if r.returncode != 0:
+            return (r.stderr.strip().splitlines() or [f"{cc} exited with {r.returncode}"])[0]
+        os.replace(tmp, lib)
+        return None
+    except (OSError, subprocess.SubprocessError) as e:
+        return str(e)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+class _Library:
+    def __init__(self, dll: ctypes.CDLL, path: Path):
+        self.dll = dll
+        self.path = path
+        args = [ctypes.POINTER(KernelInputs), ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                ctypes.POINTER(KernelOutputs)]
+        for name in ("ncs_run_general", "ncs_run_lockstep"):
+            fn = getattr(dll, name)
+            fn.argtypes = args
+            fn.restype = ctypes.c_int
+        dll.ncs_lockstep_available.restype = ctypes.c_int
+        dll.ncs_path_events.argtypes = [ctypes.POINTER(PathInputs), ctypes.c_int64, ctypes.c_int64, ctypes.c_int64,
+                                        ctypes.c_double, ctypes.c_int64] + [ctypes.c_void_p] * 4
+        dll.ncs_path_events.restype = ctypes.c_int64
+        self.has_lockstep = bool(dll.ncs_lockstep_available())
+
+    def path_events(self, path, seed: int, n: int, m: int, h: float, n_ticks: int) -> dict:
+        """One lane's schedule of one path (:class:`~ncs_netem.PathArrays`) as the C kernel's general
+        path draws it: ``keys``, ``ev_tick``, ``ev_q`` (to the sentinel) and ``counts``; for tests."""
+        keep = _Keep()
+        pi = _path_inputs(path, keep)
+        keys = np.empty(max(n, 1), np.int64)
+        ev_tick = np.empty(n + 1, np.int64)
+        ev_q = np.empty(n + 1, np.int64)
+        counts = np.empty(5, np.int64)
+        ne = self.dll.ncs_path_events(ctypes.byref(pi), seed, n, m, h, n_ticks, keys.ctypes.data,
+                                      ev_tick.ctypes.data, ev_q.ctypes.data, counts.ctypes.data)
+        if ne < 0:
+            raise MemoryError("the engine kernel could not allocate its work buffers")
+        return {"keys": keys[:n], "ev_tick": ev_tick[:ne + 1], "ev_q": ev_q[:ne + 1], "counts": counts}
+
+
+@functools.lru_cache(maxsize=1)
+def library() -> _Library:
+    """The built library, building it if needed. Raises :class:`~ncs_core.errors.NCSRuntimeError`
+    (one line) where it cannot be had: no C compiler, or the build failed everywhere."""
+    cc = compiler()
+    if cc is None:
+        raise NCSRuntimeError(f"engine kernel: expected a C compiler ({os.environ.get('CC', 'cc')}, set $CC) "
+                              "to build it, got none; install one (e.g. apt-get install gcc) and run "
+                              "scripts/setup.sh")
+    build_flags = flags()
+    tag = build_key(source_bytes(), build_flags, cc[1])
+    why = "no cache directory"
+    for d in cache_dirs():
+        lib = d / f"ncs_kernel-{tag}.so"
+        if not lib.exists():
+            err = _build(cc[0], build_flags, lib)
+            if err is not None:
+                why = err
+                continue
+        try:
+            return _Library(ctypes.CDLL(str(lib)), lib)
+        except OSError as e:
+            why = str(e)
+    raise NCSRuntimeError(f"engine kernel: expected a build with {cc[0]}, got an error: {why}")
+
+
+# ------------------------------------------------------------------------ typed interface
+_D = ctypes.POINTER(ctypes.c_double)
+_L = ctypes.POINTER(ctypes.c_int64)
+_i64 = ctypes.c_int64
+_f64 = ctypes.c_double
+
+
+class PathInputs(ctypes.Structure):
+    """One network path (C ``NcsPath``)."""
+
+    _fields_ = [("drop_threshold", _i64), ("stream", _i64), ("exclusive", _i64), ("tso", _i64),
+                ("n_quantile_steps", _i64), ("n_trace", _i64), ("quantile_table", _D), ("trace", _D)]
+
+
+class KernelInputs(ctypes.Structure):
+    """Everything one batch needs (C ``NcsInputs``; ``ncs_kernel.h`` says what each field holds)."""
+
+    _fields_ = [
+        ("ticks_per_period", _i64), ("n_periods", _i64), ("tick", _f64), ("period", _f64),
+        ("n_states", _i64), ("input_delay_ticks", _i64), ("modal_plant", _i64), ("feedthrough", _f64),
+        ("output_weights", _D), ("period_transition", _D), ("tick_output_of_state", _D),
+        ("tick_output_of_held", _D), ("tick_output_of_step", _D), ("end_state_of_held", _D),
+        ("end_state_of_step", _D), ("tick_sum_of_state", _D), ("tick_moment_of_state", _D),
+        ("tick_sum_of_held", _f64), ("tick_moment_of_held", _f64), ("tick_sum_of_step", _D),
+        ("tick_moment_of_step", _D), ("motion_of_state", _D), ("motion_of_held", _f64), ("motion_of_step", _D),
+        ("equilibrium", _D),
+        ("n_controllers", _i64), ("controller_states", _i64), ("controller_A", _D), ("controller_B", _D),
+        ("controller_C", _D), ("controller_D", _D), ("controller_modal", _L), ("lockstep_rows", _D),
+        ("lockstep_kind", _i64),
+        ("sensor_path", PathInputs), ("actuator_path", PathInputs),
+        ("setpoint", _f64), ("disturbance_size", _f64), ("disturbance_tick", _i64), ("w_itae", _f64),
+        ("w_isco", _f64), ("divergence_bound", _f64), ("penalty", _f64), ("isco_of_applied", _i64),
+        ("all_metrics", _i64), ("record", _i64),
+    ]
+
+
+class KernelOutputs(ctypes.Structure):
+    """Where the kernel writes (C ``NcsOutputs``): metrics (lanes x 8), counts (lanes x 2 x 5), traces."""
+
+    _fields_ = [("metrics", _D), ("counts", _L), ("y", _D), ("u", _D), ("u_applied", _D)]
+
+
+class _Keep:
+    """numpy arrays handed to C, kept alive (and contiguous) for as long as the inputs are."""
+
+    def __init__(self):
+        self.arrays: list[np.ndarray] = []
+
+    def d(self, a) -> "ctypes._Pointer":
+        a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+        if a.size == 0:
+            a = np.zeros(1)
+        self.arrays.append(a)
+        return a.ctypes.data_as(_D)
+
+    def i(self, a) -> "ctypes._Pointer":
+        a = np.ascontiguousarray(np.asarray(a, dtype=np.int64))
+        if a.size == 0:
+            a = np.zeros(1, np.int64)
+        self.arrays.append(a)
+        return a.ctypes.data_as(_L)
+
+
+def _path_inputs(p, keep: _Keep) -> PathInputs:
+    return PathInputs(drop_threshold=p.drop_threshold, stream=p.stream, exclusive=int(p.exclusive), tso=int(p.tso),
+                      n_quantile_steps=p.qtable.shape[0] - 1, n_trace=p.trace.shape[0],
+                      quantile_table=keep.d(p.qtable), trace=keep.d(p.trace))
+
+
+def kernel_inputs(plant, pr, grid, sc, ca, loop, controllers: tuple, full: bool, record: bool,
+                  keep: _Keep) -> KernelInputs:
+    """The batch as :class:`KernelInputs`: ``plant`` a :class:`~ncs_plant.DiscretePlant`, ``pr``
+    its :class:`~ncs_plant.PeriodResponse`, ``sc``/``ca`` the paths' :class:`~ncs_netem.PathArrays`,
+    ``controllers`` the packed ``(A, B, C, D, modal)`` of :func:`ncs_engine.engine.pack_controllers`."""
+    A, B, C, D, modal = controllers
+    c = loop.cost
+    return KernelInputs(
+        ticks_per_period=grid.m, n_periods=grid.n_samples, tick=grid.h, period=grid.Ts,
+        n_states=pr.Pm.shape[0], input_delay_ticks=plant.d, modal_plant=int(plant.modal),
+        feedthrough=float(plant.D), output_weights=keep.d(plant.C), period_transition=keep.d(pr.Pm),
+        tick_output_of_state=keep.d(pr.CP), tick_output_of_held=keep.d(pr.CYab), tick_output_of_step=keep.d(pr.CYoff),
+        end_state_of_held=keep.d(pr.Sab_m), end_state_of_step=keep.d(pr.Send), tick_sum_of_state=keep.d(pr.W0P),
+        tick_moment_of_state=keep.d(pr.W1P), tick_sum_of_held=float(pr.W0ab), tick_moment_of_held=float(pr.W1ab),
+        tick_sum_of_step=keep.d(pr.W0off), tick_moment_of_step=keep.d(pr.W1off), motion_of_state=keep.d(pr.MP),
+        motion_of_held=float(pr.Mres), motion_of_step=keep.d(pr.Moff), equilibrium=keep.d(pr.Xeq),
+        n_controllers=B.shape[0], controller_states=B.shape[1], controller_A=keep.d(A), controller_B=keep.d(B),
+        controller_C=keep.d(C), controller_D=keep.d(D), controller_modal=keep.i(modal),
+        lockstep_rows=keep.d(np.zeros(1)), lockstep_kind=0,
+        sensor_path=_path_inputs(sc, keep), actuator_path=_path_inputs(ca, keep),
+        setpoint=float(loop.setpoint), disturbance_size=float(loop.disturbance.size),
+        disturbance_tick=loop.disturbance_tick, w_itae=c.w1, w_isco=c.w2, divergence_bound=c.divergence_bound,
+        penalty=c.penalty, isco_of_applied=int(c.isco_signal == "applied"), all_metrics=int(full),
+        record=int(record))
+
+
+# --------------------------------------------------------------------------- lock-step path
+#: Numbers per controller in the lock-step path's table (lockstep.c, CTL_ROW).
+CTL_ROW = 50
+
+
+class ControllerKind(IntEnum):
+    """Controller kinds of the lock-step path, whose output sums run in different orders."""
+
+    SMALL = 0        # at most two states
+    DIAGONAL = 1     # up to twelve diagonal states, summed as a fixed tree
+    BIDIAGONAL = 2   # lower bidiagonal, a running sum
+
+
+def controller_rows(A: np.ndarray, B: np.ndarray, C: np.ndarray,
+                    D: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Each (modal, lower bidiagonal) controller as the lock-step path's :data:`CTL_ROW` numbers (D,
+    the diagonal, B and C padded to 12, A[1, 0], the subdiagonal padded to 12) and its
+    :class:`ControllerKind`; None if they have more than twelve states."""
+    n_ctl, nc = B.shape
+    if nc > 12:
+        return None
+    rows = np.zeros((n_ctl, CTL_ROW))
+    rows[:, 0] = D
+    idx = np.arange(nc)
+    rows[:, 1:1 + nc] = A[:, idx, idx]
+    rows[:, 13:13 + nc] = B
+    rows[:, 25:25 + nc] = C
+    if nc > 1:
+        rows[:, 37] = A[:, 1, 0]
+        rows[:, 39:38 + nc] = A[:, idx[1:], idx[:-1]]
+    if nc <= 2:
+        return rows, np.full(n_ctl, ControllerKind.SMALL)
+    diagonal = np.all(rows[:, 39:38 + nc] == 0.0, axis=1)
+    return rows, np.where(diagonal, ControllerKind.DIAGONAL, ControllerKind.BIDIAGONAL)
+
+
+def lockstep_accepts(plant, pr, grid, sc, ca, dist_tick: int, full: bool, record: bool,
+                     modal: np.ndarray) -> bool:
+    """Whether the lock-step path covers this batch: a modal plant of one or two states whose modes
+    have equilibria, modal controllers, TSO buffers on both paths, no load disturbance, J only,
+    nothing recorded (and controllers of at most twelve states: :func:`controller_rows`)."""
+    nx = pr.Pm.shape[0]
+    return (nx in (1, 2) and bool(plant.modal) and pr.Mres == 0.0 and bool(np.all(modal))
+            and sc.tso and ca.tso and dist_tick < 0 and not full and not record
+            and grid.n_samples < 2**31 - 1 and grid.m < 2**31 - 1)
+
+
+# ------------------------------------------------------------------------------------- run
+def _parts(order: np.ndarray, n_threads: int, call_lanes: int | None) -> list[list[tuple[int, int]]]:
+    """The lanes (in seed order) cut into one list of calls per thread."""
+    L = order.size
+    n_parts = max(1, min(n_threads, -(-L // 16)))
+    bounds = np.linspace(0, L, n_parts + 1).astype(int)
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        step = call_lanes or max(b - a, 1)
+        out.append([(s, min(s + step, b)) for s in range(a, b, step)])
+    return [p for p in out if p]
+
+
+def _call(fn, inputs: KernelInputs, order: np.ndarray, seeds: np.ndarray, cidx: np.ndarray,
+          outputs: KernelOutputs, n_threads: int, call_lanes: int | None) -> None:
+    parts = _parts(order, n_threads, call_lanes)
+
+    def run(calls: list[tuple[int, int]]) -> list[int]:
+        return [fn(ctypes.byref(inputs), b - a, order[a:].ctypes.data, seeds.ctypes.data, cidx.ctypes.data,
+                   ctypes.byref(outputs)) for a, b in calls]
+
+    if len(parts) == 1:
+        status = run(parts[0])
     else:
-        K_loop = K
-    # the general loop: any plant and controller, all metrics
-    for k in range(K_loop):
-        vp = ua + dist_on
-        # 1. sensor sample (with D: the input held just before this instant)
-        y = Dp * vp
-        for i in range(nx):
-            y += Cp[i] * x[i]
-        if abs(y) > y_bound or not np.isfinite(y):
-            t_div = k * Ts
-            break
-        ysx[k + 1] = y
-        # 2. controller on the newest held measurement
-        e = r - ysx[sched[k, 0]]
-        u = dd * e
-        for i in range(nc):
-            u += cc[i] * xc[i]
-        if modal_c:  # lower bidiagonal: update from the last state down
-            for i in range(nc - 1, 0, -1):
-                xc[i] = cdg[i] * xc[i] + csub[i] * xc[i - 1] + cb[i] * e
-            if nc > 0:
-                xc[0] = cdg[0] * xc[0] + cb[0] * e
-        else:
-            for i in range(nc):
-                acc = cb[i] * e
-                for q in range(nc):
-                    acc += Ad[ci, i, q] * xc[q]
-                xcn[i] = acc
-            for i in range(nc):
-                xc[i] = xcn[i]
-        uc[k] = u
-        s_isco += u * u
-        # 3. the first command to land in this period (or none: a step of 0 at offset m)
-        off = sched[k, 1]
-        q = sched[k, 2]
-        u_new = uc[max(q, 0)]
-        u_new = u_new if q >= 0 else ua
-        dv = u_new - ua
-        ua = u_new
-        tf0 = np.float64(k * m)
-        # 4. end state: free response, held input, the first step (written out, not called: a
-        #    call here would cost reference counting on every period)
-        if p_modal:
-            for j in range(nx):
-                xn[j] = Pm[j, j] * x[j] + Sab_m[j] * vp + Send[off, j] * dv
-        else:
-            for j in range(nx):
-                acc = Sab_m[j] * vp + Send[off, j] * dv
-                for j2 in range(nx):
-                    acc += Pm[j, j2] * x[j2]
-                xn[j] = acc
-        # 5. cost of the period's ticks
-        extra = sched[k, 3] != 0
-        if extra or full:
-            # every tick's output (superposition of the period's steps), then its cost
-            for i in range(m):
-                yi = CYab[i] * vp + CYoff[off, i] * dv
-                for j in range(nx):
-                    yi += CP[i, j] * x[j]
-                yb[i] = yi
-            while ovt[p_ov, 0] == k:  # rare: more commands land in this period
-                u_new = uc[ovt[p_ov, 2]]
-                _add_step(nx, m, CYoff, Send, yb, xn, ovt[p_ov, 1], u_new - ua)
-                ua = u_new
-                p_ov += 1
-            if k == k_dist:  # the load disturbance starts in this period
-                _add_step(nx, m, CYoff, Send, yb, xn, o_dist, dist_size)
-                dist_on = dist_size
-            for i in range(m):
-                ee = r - yb[i]
-                ae = abs(ee)
-                tt = (tf0 + idx[i]) * h
-                a_itae[i] += tt * ae
-                if full:
-                    e2 = ee * ee
-                    a_iae[i] += ae
-                    a_ise[i] += e2
-                    a_itse[i] += tt * e2
-                    a_istes[i] += tt * tt * e2
-        else:
-            # J only: if the error cannot change sign inside the period (its distance from zero
-            # at the first tick exceeds how far the output can move), its time-weighted absolute
-            # integral is the signed one, a linear function of the period's inputs (no tick loop)
-            y0 = CYab[0] * vp + CYoff[off, 0] * dv
-            bound = Mres * abs(vp) + Moff[off] * abs(dv)
-            s0 = W0ab * vp + W0off[off] * dv
-            s1 = W1ab * vp + W1off[off] * dv
-            for j in range(nx):
-                xj = x[j]
-                y0 += CP[0, j] * xj
-                bound += MP[j] * abs(xj - Xeq[j] * vp)
-                s0 += W0P[j] * xj
-                s1 += W1P[j] * xj
-            e0 = r - y0
-            if abs(e0) > SAFE * bound:
-                sig = r * (m * tf0 + mm1) - (tf0 * s0 + s1)
-                s_itae_lin += sig if e0 > 0.0 else -sig
-            else:
-                for i in range(m):
-                    yi = CYab[i] * vp + CYoff[off, i] * dv
-                    for j in range(nx):
-                        yi += CP[i, j] * x[j]
-                    a_itae[i] += ((tf0 + idx[i]) * h) * abs(r - yi)
-        for j in range(nx):
-            x[j] = xn[j]
-    alive = t_div < 0.0
-
-    # ---- close the integrals, score, record ----
-    TN = n_ticks * h
-    if alive:
-        y = Dp * (ua + dist_on)
-        for i in range(nx):
-            y += Cp[i] * x[i]
-        ysx[K + 1] = y
-        eN = r - y
-        e0 = r - ysx[1]
-        s_itae = s_itae_lin * h
-        for i in range(m):
-            s_itae += a_itae[i]
-        itae = h * (s_itae + 0.5 * TN * abs(eN))
-        if isco_applied:
-            isco = 0.0
-            for i in range(n_ca):
-                t1 = ca_t[i + 1] if i + 1 < n_ca else n_ticks
-                uq = uc[ca_qi[i]]
-                isco += uq * uq * (t1 - ca_t[i])
-            isco *= h
-        else:
-            isco = s_isco * Ts
-        metrics[lane, 0] = w1 * itae + w2 * isco
-        metrics[lane, 1] = itae
-        metrics[lane, 2] = isco
-        if full:
-            s1 = 0.0
-            s2 = 0.0
-            s3 = 0.0
-            s4 = 0.0
-            for i in range(m):
-                s1 += a_iae[i]
-                s2 += a_ise[i]
-                s3 += a_itse[i]
-                s4 += a_istes[i]
-            metrics[lane, 3] = h * (s1 + 0.5 * (abs(eN) - abs(e0)))
-            metrics[lane, 4] = h * (s2 + 0.5 * (eN * eN - e0 * e0))
-            metrics[lane, 5] = h * (s3 + 0.5 * TN * eN * eN)
-            metrics[lane, 6] = h * (s4 + 0.5 * TN * TN * eN * eN)
-        else:
-            for i in range(3, 7):
-                metrics[lane, i] = np.nan
-        metrics[lane, 7] = -1.0
-    else:
-        metrics[lane, 0] = penalty * (2.0 - t_div / T)
-        for i in range(1, 7):
-            metrics[lane, i] = np.nan
-        metrics[lane, 7] = t_div
-    if rec:
-        k_end = K if alive else int(round(t_div / Ts))
-        p = 0
-        uav = 0.0
-        for k in range(K):
-            ok = k < k_end
-            if ok:
-                while ca_t[p] <= k * m:
-                    uav = uc[ca_qi[p]]
-                    p += 1
-            rec_y[lane, k] = ysx[k + 1] if ok else np.nan
-            rec_u[lane, k] = uc[k] if ok else np.nan
-            rec_ua[lane, k] = uav if ok else np.nan
-        rec_y[lane, K] = ysx[K + 1] if alive else np.nan
+        with ThreadPoolExecutor(len(parts)) as ex:
+            status = [s for part in ex.map(run, parts) for s in part]
+    if any(s != 0 for s in status):
+        raise MemoryError("the engine kernel could not allocate its work buffers")
 
 
-@njit(cache=True, parallel=True)
-def run_lanes(seeds, by_seed,
-              Pm, CP, CYab, CYoff, Sab_m, Send, Cp, Dp, d, p_modal,
-              W0P, W1P, MP, W0ab, W1ab, Mres, W0off, W1off, Moff, Xeq,
-              Ad, Bd, Cd, Dd, c_modal, cidx,
-              m, K, h, Ts,
-              sc_thr, sc_q, sc_tr, sc_tso, sc_stream, sc_ex,
-              ca_thr, ca_q, ca_tr, ca_tso, ca_stream, ca_ex,
-              r, dist_size, dist_tick,
-              w1, w2, isco_applied, y_bound, penalty, full,
-              metrics, counts, rec, rec_y, rec_u, rec_ua):
-    """Run every lane; see the module docstring. Outputs are written in place.
+def run(plant, pr, grid, sc, ca, loop, seeds: np.ndarray, by_seed: np.ndarray, cidx: np.ndarray,
+        controllers: tuple, full: bool, record: bool, metrics: np.ndarray, counts: np.ndarray,
+        traces: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, use_lockstep: bool = True,
+        n_threads: int | None = None) -> str:
+    """Run every lane; fills ``metrics`` (L x 8), ``counts`` (L x 2 x 5) and, recorded, ``traces``
+    (y (L x K+1), u, u_applied (L x K)). Returns the path taken, ``"lockstep"`` or ``"general"``.
 
-    ``by_seed`` lists the lanes sorted by seed: consecutive lanes with the same seed (a tuning
-    batch's candidates on common random numbers) share one drawn schedule.
+    ``by_seed`` lists the lanes sorted by seed (lanes of one seed share a drawn schedule);
+    ``cidx[lane]`` is the lane's controller among ``controllers`` (packed ``A, B, C, D, modal``).
     """
-    L = seeds.shape[0]
-    nx = Pm.shape[0]
-    nc = Ad.shape[1]
-    # the plant's per-offset and per-state constants of the small loop, packed once (read only)
-    offtab = np.zeros((m + 1, 6))
-    for o in range(m + 1):
-        offtab[o, 0] = CYoff[o, 0]
-        offtab[o, 1] = Moff[o]
-        offtab[o, 2] = W0off[o]
-        offtab[o, 3] = W1off[o]
-        for j in range(min(nx, 2)):
-            offtab[o, 4 + j] = Send[o, j]
-    sp = np.zeros((2, 8))
-    for j in range(min(nx, 2)):
-        sp[j, 0] = Cp[j]
-        sp[j, 1] = CP[0, j]
-        sp[j, 2] = MP[j]
-        sp[j, 3] = Xeq[j]
-        sp[j, 4] = W0P[j]
-        sp[j, 5] = W1P[j]
-        sp[j, 6] = Pm[j, j]
-        sp[j, 7] = Sab_m[j]
-    n_chunks = (L + CHUNK - 1) // CHUNK
-    for c in prange(n_chunks):
-        keys = np.empty(K, np.int64)
-        order = np.empty(K, np.int64)
-        cnt = np.zeros(5, np.int64)
-        cnt2 = np.zeros((3, 5), np.int64)
-        sc_t = np.empty(K + 1, np.int64)
-        sc_qi = np.empty(K + 1, np.int64)
-        ca_t = np.empty(K + 1, np.int64)
-        ca_qi = np.empty(K + 1, np.int64)
-        sched = np.empty((K, 4), np.int64)
-        ovt = np.empty((K + 1, 3), np.int64)
-        ysx = np.zeros(K + 2)
-        uc = np.zeros(K)
-        x = np.zeros(nx)
-        xn = np.zeros(nx)
-        yb = np.zeros(m)
-        xc = np.zeros(nc)
-        xcn = np.zeros(nc)
-        cdg = np.zeros(nc)
-        csub = np.zeros(nc)
-        cb = np.zeros(nc)
-        cc = np.zeros(nc)
-        idx = np.arange(m).astype(np.float64)
-        a_itae = np.zeros(m)
-        a_iae = np.zeros(m)
-        a_ise = np.zeros(m)
-        a_itse = np.zeros(m)
-        a_istes = np.zeros(m)
-        for pos in range(c * CHUNK, min(L, (c + 1) * CHUNK)):
-            lane = by_seed[pos]
-            new_sched = pos == c * CHUNK or seeds[lane] != seeds[by_seed[pos - 1]]
-            _run_lane(lane, new_sched, seeds, Pm, CP, CYab, CYoff, Sab_m, Send, Cp, Dp, d, p_modal,
-                      W0P, W1P, MP, W0ab, W1ab, Mres, W0off, W1off, Moff, Xeq,
-                      Ad, Bd, Cd, Dd, c_modal, cidx, m, K, h, Ts,
-                      sc_thr, sc_q, sc_tr, sc_tso, sc_stream, sc_ex,
-                      ca_thr, ca_q, ca_tr, ca_tso, ca_stream, ca_ex,
-                      r, dist_size, dist_tick, w1, w2, isco_applied, y_bound, penalty, full,
-                      metrics, counts, rec, rec_y, rec_u, rec_ua,
-                      keys, order, cnt, cnt2, sc_t, sc_qi, ca_t, ca_qi, sched, ovt, offtab, sp,
-                      ysx, uc, x, xn, yb, xc, xcn, cdg, csub, cb, cc, idx,
-                      a_itae, a_iae, a_ise, a_itse, a_istes)
+    lib = library()
+    n_threads = threads() if n_threads is None else n_threads
+    keep = _Keep()
+    inputs = kernel_inputs(plant, pr, grid, sc, ca, loop, controllers, full, record, keep)
+    y, u, ua = traces if traces is not None else (np.zeros(1), np.zeros(1), np.zeros(1))
+    assert metrics.flags.c_contiguous and counts.flags.c_contiguous and metrics.dtype == np.float64
+    outputs = KernelOutputs(metrics=metrics.ctypes.data_as(_D), counts=counts.ctypes.data_as(_L),
+                            y=y.ctypes.data_as(_D), u=u.ctypes.data_as(_D), u_applied=ua.ctypes.data_as(_D))
+    seeds = np.ascontiguousarray(seeds, dtype=np.int64)
+    cidx = np.ascontiguousarray(cidx, dtype=np.int64)
+    by_seed = np.ascontiguousarray(by_seed, dtype=np.int64)
+    A, B, C, D, modal = controllers
+    if (use_lockstep and lib.has_lockstep and os.environ.get("NCS_LOCKSTEP", "1") != "0"
+            and lockstep_accepts(plant, pr, grid, sc, ca, loop.disturbance_tick, full, record, modal)):
+        ctl = controller_rows(A, B, C, D)
+        if ctl is not None:
+            rows, kinds = ctl
+            inputs.lockstep_rows = keep.d(rows)
+            lane_kind = kinds[cidx]
+            for kind in np.unique(lane_kind):
+                inputs.lockstep_kind = int(kind)
+                order = np.ascontiguousarray(by_seed[lane_kind[by_seed] == kind])
+                _call(lib.dll.ncs_run_lockstep, inputs, order, seeds, cidx, outputs, n_threads, CALL_LANES)
+            return "lockstep"
+    _call(lib.dll.ncs_run_general, inputs, by_seed, seeds, cidx, outputs, n_threads, None)
+    return "general"

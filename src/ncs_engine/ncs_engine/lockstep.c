@@ -1,17 +1,17 @@
-/* The lock-step episode kernel: four lanes per AVX2 vector, the paper's common case.
+/* The lock-step path of the engine's C kernel: four lanes per AVX2 vector, the paper's common case.
  *
- * A second implementation of the compiled kernel's common case (ncs_engine/kernel.py:
- * _run_lane with _periods_small, and ncs_netem/channel.py: packet_arrivals, receiver_events
- * with TSO buffers), written so that four lanes share every arithmetic instruction of the
- * sampling-period loop. Every lane performs the same IEEE operations in the same order as the
- * numba kernel (no fused multiply-add: built with -ffp-contract=off), so the results are equal
- * bit for bit; tests/test_lockstep.py checks that on every case the fast path accepts.
+ * The general path (general.c) written again for the common case so that four lanes share every
+ * arithmetic instruction of the sampling-period loop: the draws (ncs_kernel.h's draw_keys, as
+ * vectors where the delay law is uniform or constant), the TSO buffer (ncs_netem/channel.py:
+ * tso_accepted) and the period loop. Every lane performs the same IEEE operations in the same
+ * order as the general path (no fused multiply-add: built with -ffp-contract=off), so the results
+ * are equal bit for bit; tests/test_kernel.py checks that on every case this path accepts.
  *
- * Scope (ncs_engine/lockstep.py decides): modal plant of one or two states whose modes all have
- * an equilibrium, modal controllers of at most twelve states (the kernel's three loops: at most
- * two states, diagonal, lower bidiagonal; each lane with its own), TSO
- * buffers on both paths, no load disturbance, J only, nothing recorded. Anything else runs on
- * the numba kernel.
+ * Scope (ncs_engine.kernel.lockstep_accepts decides): modal plant of one or two states whose
+ * modes all have an equilibrium, modal controllers of at most twelve states (three loops: at most
+ * two states, diagonal, lower bidiagonal; each lane with its own), TSO buffers on both paths, no
+ * load disturbance, J only, nothing recorded. Anything else runs on the general path; so does
+ * everything where the library is built without AVX2 (this file then holds only stubs).
  *
  * Per group of four lanes: each path's packets are drawn for the four lanes at once (as vectors
  * where the delay law is uniform or constant, else lane by lane), both receivers' TSO scans run
@@ -20,23 +20,18 @@
  * group with the seeds of the group before it reuses its schedules), then the four lanes step
  * through the sampling periods together. A period in which more than one
  * command lands, or whose cost cannot be integrated in closed form, is finished lane by lane
- * (four of its ticks per vector) with the same operations as the numba kernel.
+ * (four of its ticks per vector) with the same operations as the general path.
  *
- * Where an operation here differs from the numba kernel's, the comment beside it says why the
+ * Where an operation here differs from the general path's, the comment beside it says why the
  * result is the same: the vector draws fold the scaling by 2**-32 into the span and test the
  * loss on the whole 64-bit draw; a lost packet's key is BIG rather than -1, so that the TSO scan
  * needs no blend; controllers whose output weights are all 1 add their states unmultiplied.
  */
-#include <immintrin.h>
-#include <math.h>
-#include <stdint.h>
-#include <stdlib.h>
-#include <string.h>
+#include "ncs_kernel.h"
 
-#define KEY_BITS 20
-#define KEY_ONE (INT64_C(1) << KEY_BITS)
-#define BIG (INT64_C(1) << 62)
-#define SAFE (1.0 + 1e-9)
+#ifdef __AVX2__
+#include <immintrin.h>
+
 #define SIGN64 UINT64_C(0x8000000000000000)
 #define MAGIC INT64_C(0x4330000000000000) /* the bits of the double 2**52 + i are MAGIC + i, 0 <= i < 2**52 */
 #define NZ 12
@@ -48,33 +43,8 @@
 #define EV_BYTES(n) (((n) + 63) / 64 * 64) /* bytes of a path's event masks: whole words of 64 packets */
 #define RING 512 /* periods of measurement and command history kept where that is enough */
 
-typedef uint64_t u64;
-typedef int64_t i64;
-
-/* ---------------------------------------------------------------- random streams (rng.py) */
-static u64 splitmix64(u64 z)
-{
-    z = (z ^ (z >> 30)) * UINT64_C(0xBF58476D1CE4E5B9);
-    z = (z ^ (z >> 27)) * UINT64_C(0x94D049BB133111EB);
-    return z ^ (z >> 31);
-}
-
-static void seed_state(i64 seed, i64 stream, u64 s[4])
-{
-    u64 x = (u64)seed ^ ((u64)stream * UINT64_C(0xD1B54A32D192ED03));
-    for (int i = 0; i < 4; i++) {
-        x = x + UINT64_C(0x9E3779B97F4A7C15);
-        s[i] = splitmix64(x);
-    }
-    if (s[0] == 0 && s[1] == 0 && s[2] == 0 && s[3] == 0)
-        s[0] = 1;
-}
-
 /* ------------------------------------------------------------------- a path (channel.py) */
-typedef struct {
-    i64 thr, stream, exclusive, n_q, n_tr;
-    const double *qtable, *trace;
-} Path;
+typedef NcsPath Path;
 
 /* The draws of four lanes as vectors, for a path whose delay law is uniform or constant (a
  * two-point quantile table) and has no trace: the float-to-integer conversion below is exact
@@ -86,12 +56,12 @@ typedef struct {
 
 static int vec_ok(const Path *p, double h)
 {
-    const double hi = p->qtable[0] > p->qtable[1] ? p->qtable[0] : p->qtable[1];
-    const double span = fabs(p->qtable[1] - p->qtable[0]);
+    const double hi = p->quantile_table[0] > p->quantile_table[1] ? p->quantile_table[0] : p->quantile_table[1];
+    const double span = fabs(p->quantile_table[1] - p->quantile_table[0]);
     /* vdraw_step needs span 2**-32 normal or zero (u span = v (span 2**-32)) and thr < 2**32 (the
      * loss test on the whole draw) */
-    return p->n_tr == 0 && p->n_q == 1 && hi * ((double)KEY_ONE / h) < 0x1p51 && (span == 0.0 || span > 0x1p-960)
-           && p->thr >= 0 && p->thr < (INT64_C(1) << 32);
+    return p->n_trace == 0 && p->n_quantile_steps == 1 && hi * ((double)KEY_ONE / h) < 0x1p51 && (span == 0.0 || span > 0x1p-960)
+           && p->drop_threshold >= 0 && p->drop_threshold < (INT64_C(1) << 32);
 }
 
 /* seed four lanes' streams of a path; their first draw (the trace offset) is taken */
@@ -99,11 +69,7 @@ static void seed4(const i64 seed[4], const Path *p, u64 st[4][4], u64 first[4])
 {
     for (int j = 0; j < 4; j++) {
         seed_state(seed[j], p->stream, st[j]);
-        u64 *s = st[j];
-        first[j] = s[0] + s[3];
-        u64 t = s[1] << 17;
-        s[2] ^= s[0]; s[3] ^= s[1]; s[1] ^= s[2]; s[0] ^= s[3]; s[2] ^= t;
-        s[3] = (s[3] << 45) | (s[3] >> 19);
+        first[j] = next_u64(st[j]);
     }
 }
 
@@ -116,9 +82,9 @@ static VDraw vdraw_init(const i64 seed[4], const Path *p, double h)
     v.s1 = _mm256_setr_epi64x((i64)st[0][1], (i64)st[1][1], (i64)st[2][1], (i64)st[3][1]);
     v.s2 = _mm256_setr_epi64x((i64)st[0][2], (i64)st[1][2], (i64)st[2][2], (i64)st[3][2]);
     v.s3 = _mm256_setr_epi64x((i64)st[0][3], (i64)st[1][3], (i64)st[2][3], (i64)st[3][3]);
-    v.thr = _mm256_set1_epi64x((i64)(((u64)p->thr << 32) ^ SIGN64));
-    v.q0 = _mm256_set1_pd(p->qtable[0]);
-    v.span32 = _mm256_set1_pd((p->qtable[1] - p->qtable[0]) * 0x1p-32);
+    v.thr = _mm256_set1_epi64x((i64)(((u64)p->drop_threshold << 32) ^ SIGN64));
+    v.q0 = _mm256_set1_pd(p->quantile_table[0]);
+    v.span32 = _mm256_set1_pd((p->quantile_table[1] - p->quantile_table[0]) * 0x1p-32);
     v.scale = _mm256_set1_pd((double)KEY_ONE / h);
     return v;
 }
@@ -165,38 +131,8 @@ static void packet_arrivals4(const i64 seed[4], const Path *p, i64 n, i64 m, dou
             _mm256_storeu_si256((__m256i *)(keys4 + 4 * k), vdraw_step(&v, _mm256_set1_epi64x(k * step - MAGIC), 0));
         return;
     }
-    u64 st[4][4], first[4];
-    seed4(seed, p, st, first);
-    const double q0 = p->qtable[0], span = p->qtable[1] - p->qtable[0];
-    const double inv32 = 1.0 / 4294967296.0, scale = (double)KEY_ONE / h;
-    const i64 n_q = p->n_q;
-    for (int j = 0; j < 4; j++) {
-        u64 s0 = st[j][0], s1 = st[j][1], s2 = st[j][2], s3 = st[j][3];
-        i64 offset = p->n_tr > 0 ? (i64)(first[j] % (u64)p->n_tr) : 0;
-        const u64 thr = (u64)p->thr;
-        for (i64 k = 0; k < n; k++) {
-            u64 z = s0 + s3, t = s1 << 17;
-            s2 ^= s0; s3 ^= s1; s1 ^= s2; s0 ^= s3; s2 ^= t;
-            s3 = (s3 << 45) | (s3 >> 19);
-            int lost = (z >> 32) < thr;
-            double d;
-            if (p->n_tr > 0) {
-                d = p->trace[(offset + k) % p->n_tr];
-                lost = lost || d < 0.0;
-            } else {
-                double u = (double)(i64)(z & UINT64_C(0xFFFFFFFF)) * inv32;
-                if (n_q == 1) {
-                    d = q0 + u * span;
-                } else {
-                    double pos = u * (double)n_q;
-                    i64 i = (i64)pos;
-                    d = p->qtable[i] + (pos - (double)i) * (p->qtable[i + 1] - p->qtable[i]);
-                }
-            }
-            i64 key = k * step + (i64)(d * scale + 0.5);
-            keys4[4 * k + j] = lost ? BIG : key;
-        }
-    }
+    for (int j = 0; j < 4; j++)
+        draw_keys(seed[j], p, n, m, h, keys4 + j, 4, BIG); /* the general path's draw, strided */
 }
 
 /* both paths' draws of four lanes; in one loop where both are vector paths (two independent
@@ -217,7 +153,7 @@ static void packet_arrivals4x2(const i64 seed[4], const Path *a, const Path *b, 
         _mm256_storeu_si256((__m256i *)(keys_a + 4 * k), vdraw_step(&va, base, QA)); \
         _mm256_storeu_si256((__m256i *)(keys_b + 4 * k), vdraw_step(&vb, base, QB)); \
     }
-    if (a->qtable[0] == 0.0 && b->qtable[0] == 0.0)
+    if (a->quantile_table[0] == 0.0 && b->quantile_table[0] == 0.0)
         BOTH(1, 1)
     else
         BOTH(0, 0)
@@ -291,7 +227,7 @@ static void tso_scan4x2(const i64 *keys_a, const i64 *keys_b, i64 n, i64 n_ticks
     tso_counts(&b, n, counts_b);
 }
 
-/* ---------------------------------------------------------- four lanes' schedules (kernel.py) */
+/* ---------------------------------------------------------- four lanes' schedules (general.c: instants) */
 typedef struct {
     /* one row of SROW per period: the four lanes' held, off, q, rare side by side */
     int32_t *held; /* 1 + stamp of the measurement held at instant k (0: none) */
@@ -596,7 +532,7 @@ static inline __attribute__((always_inline)) void periods4_body(
 {
     const i64 m = P->m, K = P->K;
     const double mm1 = 0.5 * (double)m * (double)(m - 1);
-    /* dist_on stays 0 (no disturbance here), yet vp = ua + dist_on is formed as the numba kernel
+    /* dist_on stays 0 (no disturbance here), yet vp = ua + dist_on is formed as the general path
      * forms it: ua + 0.0 turns -0.0 into +0.0 */
     __m256d x0 = _mm256_setzero_pd(), x1 = x0, ua = x0, si = x0, sl = x0, dist_on = x0;
     __m256d xa = x0, xb = x0;
@@ -820,28 +756,54 @@ static void periods4(const Plant *P, const Sched4 *S, const double *const ctl[4]
 }
 
 /* ---------------------------------------------------------------------------------- the run */
-/* ip: m, K, d, two, kind, isco_applied, sc: thr, stream, exclusive, n_q, n_tr, ca: the same, nc
- * dp: h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab
- * sp: 2 x 8 per plant state: C, CP[0], MP, Xeq, W0P, W1P, Phi^m, Sab_m
- * CP: m x 2 (second column zero for one state); rows: (m+1) x 8: CYoff[o, 0], Moff, W0off,
- * W1off, Send[o, 0], Send[o, 1], 0, 0; ctl: n_ctl x CTL_ROW; lanes: the lanes to run, by seed,
- * all of controller kind ip[4].
- * Returns 0, or -1 if memory ran out. */
-int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 *cidx, const i64 *ip,
-                     const double *dp, const double *sp, const double *CYab, const double *CYoff,
-                     const double *CP, const double *rows, const double *ctl,
-                     const double *sc_q, const double *sc_tr, const double *ca_q, const double *ca_tr,
-                     double *metrics, i64 *counts)
+/* The lanes to run (by seed, all of controller kind in->lockstep_kind, the controllers as
+ * in->lockstep_rows) through the lock-step path; ncs_engine.kernel.lockstep_accepts decides which
+ * batches may come here. Returns 0, or -1 if memory ran out. */
+int ncs_run_lockstep(const NcsInputs *in, i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 *cidx,
+                     NcsOutputs *outputs)
 {
     Plant P;
-    P.m = ip[0]; P.K = ip[1]; P.d = ip[2]; P.two = ip[3]; P.kind = ip[4]; P.isco_applied = ip[5]; P.nc = ip[16];
-    Path sc = {ip[6], ip[7], ip[8], ip[9], ip[10], sc_q, sc_tr};
-    Path ca = {ip[11], ip[12], ip[13], ip[14], ip[15], ca_q, ca_tr};
-    P.h = dp[0]; P.Ts = dp[1]; P.r = dp[2]; P.y_bound = dp[3]; P.penalty = dp[4];
-    P.w1 = dp[5]; P.w2 = dp[6]; P.Dp = dp[7]; P.W0ab = dp[8]; P.W1ab = dp[9];
+    const i64 nx = in->n_states;
+    P.m = in->ticks_per_period; P.K = in->n_periods; P.d = in->input_delay_ticks; P.two = nx == 2;
+    P.kind = in->lockstep_kind; P.isco_applied = in->isco_of_applied; P.nc = in->controller_states;
+    const Path sc = in->sensor_path, ca = in->actuator_path;
+    P.h = in->tick; P.Ts = in->period; P.r = in->setpoint; P.y_bound = in->divergence_bound; P.penalty = in->penalty;
+    P.w1 = in->w_itae; P.w2 = in->w_isco; P.Dp = in->feedthrough;
+    P.W0ab = in->tick_sum_of_held; P.W1ab = in->tick_moment_of_held;
     for (int j = 0; j < 2; j++) {
-        P.c[j] = sp[8 * j]; P.cp0[j] = sp[8 * j + 1]; P.mp[j] = sp[8 * j + 2]; P.xq[j] = sp[8 * j + 3];
-        P.w0[j] = sp[8 * j + 4]; P.w1p[j] = sp[8 * j + 5]; P.pm[j] = sp[8 * j + 6]; P.sab[j] = sp[8 * j + 7];
+        const int on = j < nx;
+        P.c[j] = on ? in->output_weights[j] : 0.0;
+        P.cp0[j] = on ? in->tick_output_of_state[j] : 0.0;
+        P.mp[j] = on ? in->motion_of_state[j] : 0.0;
+        P.xq[j] = on ? in->equilibrium[j] : 0.0;
+        P.w0[j] = on ? in->tick_sum_of_state[j] : 0.0;
+        P.w1p[j] = on ? in->tick_moment_of_state[j] : 0.0;
+        P.pm[j] = on ? in->period_transition[j * nx + j] : 0.0;
+        P.sab[j] = on ? in->end_state_of_held[j] : 0.0;
+    }
+    const double *CYab = in->tick_output_of_held, *CYoff = in->tick_output_of_step, *ctl = in->lockstep_rows;
+    double *metrics = outputs->metrics;
+    i64 *counts = outputs->counts;
+    /* CP as m x 2 (second column zero for one state), and the per-offset constants as rows of 8:
+     * CYoff[o, 0], Moff, W0off, W1off, Send[o, 0], Send[o, 1], 0, 0 */
+    const i64 m0 = P.m;
+    double *pmem = malloc(sizeof(double) * (size_t)(2 * m0 + 8 * (m0 + 1)));
+    if (!pmem)
+        return -1;
+    double *CP = pmem, *rows = pmem + 2 * m0;
+    for (i64 i = 0; i < m0; i++) {
+        CP[2 * i] = in->tick_output_of_state[i * nx];
+        CP[2 * i + 1] = nx == 2 ? in->tick_output_of_state[i * nx + 1] : 0.0;
+    }
+    for (i64 o = 0; o <= m0; o++) {
+        double *rw = rows + 8 * o;
+        rw[0] = CYoff[o * m0];
+        rw[1] = in->motion_of_step[o];
+        rw[2] = in->tick_sum_of_step[o];
+        rw[3] = in->tick_moment_of_step[o];
+        rw[4] = in->end_state_of_step[o * nx];
+        rw[5] = nx == 2 ? in->end_state_of_step[o * nx + 1] : 0.0;
+        rw[6] = rw[7] = 0.0;
     }
     P.CYab = CYab; P.CYoff = CYoff; P.CP = CP; P.rows = rows;
     const i64 m = P.m, K = P.K, n_ticks = K * m;
@@ -861,6 +823,7 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
         free(mem);
         free(mem32);
         free(fmem);
+        free(pmem);
         return -1;
     }
     i64 *w = mem;
@@ -979,5 +942,18 @@ int ncs_lockstep_run(i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 
     free(mem);
     free(mem32);
     free(fmem);
+    free(pmem);
     return 0;
 }
+
+int ncs_lockstep_available(void) { return 1; }
+#else
+/* built without AVX2: the general path runs every batch */
+int ncs_lockstep_available(void) { return 0; }
+int ncs_run_lockstep(const NcsInputs *in, i64 n_lanes, const i64 *lanes, const i64 *seeds, const i64 *cidx,
+                     NcsOutputs *outputs)
+{
+    (void)in; (void)n_lanes; (void)lanes; (void)seeds; (void)cidx; (void)outputs;
+    return -2;
+}
+#endif

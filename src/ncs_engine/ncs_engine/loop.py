@@ -22,7 +22,9 @@ from ncs_controller import FOPID, OustaloupOptions
 from ncs_core import TimeGrid
 from ncs_core import validate as v
 from ncs_core.errors import NCSConfigError
-from ncs_netem import NetworkSpec
+from ncs_core.loop_schema import LOOP, default
+from ncs_netem import ChannelSpec, NetworkSpec
+from ncs_netem import delay as dl
 from ncs_plant import TransferFunction, preset
 
 from .cost import CostSpec
@@ -32,12 +34,18 @@ from .cost import CostSpec
 class Disturbance:
     """A step load disturbance of ``size`` added at the plant input from ``start`` seconds on."""
 
-    size: float = 0.0
-    start: float = 0.0
+    size: float = default("disturbance_size")
+    start: float = default("disturbance_start")
 
     def __post_init__(self) -> None:
-        v.real("disturbance size", self.size)
-        v.nonneg("disturbance start", self.start)
+        _real("disturbance size", "disturbance_size", self.size)
+        _real("disturbance start", "disturbance_start", self.start)
+
+
+def _real(name: str, key: str, value) -> float:
+    """``value`` checked against the range of loop field ``key`` (message under ``name``)."""
+    f = LOOP[key]
+    return v.real(name, value, lo=f.lo, hi=f.hi, lo_open=f.lo_open)
 
 
 @dataclass(frozen=True)
@@ -45,13 +53,13 @@ class ControllerOptions:
     """How every lane's PI^lambda D^mu is realised (gains and orders vary per lane)."""
 
     oustaloup: OustaloupOptions = field(default_factory=OustaloupOptions)
-    fractional: str = "split"
-    derivative_filter: float | None = None
-    method: str = "zoh"
+    fractional: str = default("fractional")
+    derivative_filter: float | None = default("derivative_filter")
+    method: str = default("method")
 
     def __post_init__(self) -> None:
-        v.choice("fractional", self.fractional, ("split", "direct"))
-        v.choice("discretisation method", self.method, ("zoh", "tustin"))
+        v.choice("fractional", self.fractional, LOOP["fractional"].choices)
+        v.choice("discretisation method", self.method, LOOP["method"].choices)
 
     def controller(self, x) -> FOPID:
         return FOPID.from_vector(x, oustaloup=self.oustaloup, fractional=self.fractional,
@@ -63,16 +71,30 @@ class ControllerOptions:
                 "derivative_filter": self.derivative_filter, "method": self.method}
 
 
+def default_network() -> NetworkSpec:
+    """The network of the loop table's defaults (``delay_sc``, ``drop_sc``, ``tso_sc``, ... ``arrival``)."""
+    return NetworkSpec(*(ChannelSpec(dl.parse(default(f"delay_{p}")), default(f"drop_{p}"), default(f"tso_{p}"),
+                                     default("arrival")) for p in ("sc", "ca")))
+
+
+def default_plant() -> TransferFunction:
+    """The loop table's default plant preset."""
+    return preset(default("plant"))
+
+
 @dataclass(frozen=True)
 class LoopSpec:
     """Everything about an episode except the controller parameters and the seed.
+
+    Every default is the loop table's (:data:`ncs_core.loop_schema.LOOP`), the paper's tuning
+    setting: ``LoopSpec()`` is ``LoopSpec.paper("P1")``.
 
     Parameters
     ----------
     plant : TransferFunction
     network : NetworkSpec
     grid : TimeGrid
-        ``Ts`` (0.01 s), plant step ``h`` (1 ms) and horizon ``T`` (40 s).
+        Sampling period ``Ts``, plant step ``h`` and horizon ``T``.
     setpoint : float
         Size of the set-point step at ``t = 0``.
     disturbance : Disturbance
@@ -80,10 +102,10 @@ class LoopSpec:
     controller : ControllerOptions
     """
 
-    plant: TransferFunction
-    network: NetworkSpec = field(default_factory=NetworkSpec)
+    plant: TransferFunction = field(default_factory=default_plant)
+    network: NetworkSpec = field(default_factory=default_network)
     grid: TimeGrid = field(default_factory=TimeGrid)
-    setpoint: float = 1.0
+    setpoint: float = default("setpoint")
     disturbance: Disturbance = field(default_factory=Disturbance)
     cost: CostSpec = field(default_factory=CostSpec)
     controller: ControllerOptions = field(default_factory=ControllerOptions)
@@ -91,7 +113,7 @@ class LoopSpec:
     def __post_init__(self) -> None:
         if not isinstance(self.plant, TransferFunction):
             raise v.NCSTypeError("plant", "a TransferFunction", self.plant)
-        v.real("setpoint", self.setpoint)
+        _real("setpoint", "setpoint", self.setpoint)
         for name, typ in (("network", NetworkSpec), ("grid", TimeGrid), ("disturbance", Disturbance),
                           ("cost", CostSpec), ("controller", ControllerOptions)):
             if not isinstance(getattr(self, name), typ):
@@ -101,10 +123,12 @@ class LoopSpec:
                                   "disturbance that starts later never acts)", self.disturbance.start)
 
     @classmethod
-    def paper(cls, plant: str | TransferFunction = "P1", network: bool = True, **kw: Any) -> "LoopSpec":
-        """The paper's tuning setting: ``Ts`` 0.01 s, T 40 s, uniform 0-0.1 s delay, 10% drop, TSO."""
-        tf = preset(plant) if isinstance(plant, str) else plant
-        return cls(tf, NetworkSpec.paper() if network else NetworkSpec.ideal(), **kw)
+    def paper(cls, plant: str | TransferFunction | None = None, network: bool = True, **kw: Any) -> "LoopSpec":
+        """The paper's tuning setting (the loop table's defaults) with ``plant`` (a preset's name or
+        a transfer function; None: the table's plant); ``network=False``: ideal paths (no delay, no
+        loss)."""
+        tf = default_plant() if plant is None else preset(plant) if isinstance(plant, str) else plant
+        return cls(tf, default_network() if network else NetworkSpec.ideal(), **kw)
 
     def replace(self, **kw: Any) -> "LoopSpec":
         return replace(self, **kw)
@@ -127,17 +151,33 @@ class LoopSpec:
         unknown = set(d) - known
         if unknown:
             raise NCSConfigError("loop", "keys " + ", ".join(sorted(known)), sorted(unknown))
-        p = d["plant"]
-        if isinstance(p, str):
-            plant = preset(p)
-        else:
-            plant = TransferFunction(p["num"], p["den"], p.get("delay", 0.0), p.get("name", ""))
-        g = d.get("grid", {})
-        c = d.get("controller", {})
-        o = c.get("oustaloup", {})
-        return cls(plant=plant, network=NetworkSpec.from_dict(d.get("network", {})),
-                   grid=TimeGrid(g.get("Ts", 0.01), g.get("h", 0.001), g.get("T", 40.0)),
-                   setpoint=d.get("setpoint", 1.0), disturbance=Disturbance(**d.get("disturbance", {})),
-                   cost=CostSpec(**d.get("cost", {})),
-                   controller=ControllerOptions(OustaloupOptions(**o), c.get("fractional", "split"),
-                                                c.get("derivative_filter"), c.get("method", "zoh")))
+        kw: dict[str, Any] = {}
+        if "plant" in d:
+            p = d["plant"]
+            kw["plant"] = preset(p) if isinstance(p, str) else \
+                TransferFunction(p["num"], p["den"], p.get("delay", default("delay")), p.get("name", ""))
+        if "network" in d:
+            kw["network"] = NetworkSpec.from_dict(d["network"])
+        if "setpoint" in d:
+            kw["setpoint"] = d["setpoint"]
+        for key, typ in (("grid", TimeGrid), ("disturbance", Disturbance), ("cost", CostSpec)):
+            if key in d:
+                kw[key] = _from_mapping(typ, key, d[key])
+        if "controller" in d:
+            c = dict(_from_mapping(dict, "controller", d["controller"], ControllerOptions))
+            o = _from_mapping(OustaloupOptions, "controller.oustaloup", c.pop("oustaloup", {}))
+            kw["controller"] = ControllerOptions(o, **c)
+        return cls(**kw)
+
+
+def _from_mapping(typ: type, where: str, d: Any, fields_of: type | None = None) -> Any:
+    """``typ(**d)`` for a mapping ``d`` of ``fields_of``'s (default ``typ``'s) fields; another
+    key is refused, naming the ones it takes."""
+    from dataclasses import fields
+    if not isinstance(d, Mapping):
+        raise NCSConfigError(where, "a mapping", d)
+    known = [f.name for f in fields(fields_of or typ)]
+    unknown = set(d) - set(known)
+    if unknown:
+        raise NCSConfigError(where, "keys " + ", ".join(known), sorted(unknown))
+    return typ(**d)

@@ -14,7 +14,7 @@ from ncs_netem.relay import Receiver, Relay
 from ncs_plant import PlantSimulator
 
 from .cost import CostAccumulator
-from .engine import _plant, as_params, as_seeds, controllers_for
+from .engine import as_params, as_seeds, controllers_for, discrete_plant
 from .loop import LoopSpec
 from .result import EpisodeBatch
 
@@ -28,7 +28,7 @@ def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> E
     L = s.size
     g = loop.grid
     K, m, N = g.n_samples, g.m, g.n_ticks
-    plant = PlantSimulator(_plant(loop), L)
+    plant = PlantSimulator(discrete_plant(loop), L)
     ctrl = ControllerBank(controllers_for(loop, p))
     sc_path, ca_path = path_arrays(loop.network)
     relay_sc = Relay(sc_path, s, K, m, g.h, N)

@@ -60,11 +60,11 @@ class EpisodeBatch:
 
     @property
     def J(self) -> np.ndarray:
-        return self.metrics[:, 0]
+        return self.metrics[:, METRIC_FIELDS.index("J")]
 
     @property
     def diverged(self) -> np.ndarray:
-        return self.metrics[:, 7] >= 0
+        return self.metrics[:, METRIC_FIELDS.index("t_diverged")] >= 0
 
     def path_counts(self, path: str) -> dict[str, np.ndarray]:
         """``path`` is ``"sc"`` or ``"ca"``."""

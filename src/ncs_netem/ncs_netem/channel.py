@@ -32,18 +32,12 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
-from numba import njit
 
 from ncs_core import validate as v
 from ncs_core.errors import NCSConfigError
 
 from . import delay as dl
-from .rng import STREAM_CA, STREAM_SC, TWO32, next_u64, seed_state
-
-#: Digest of the compiled callees' sources (:mod:`ncs_core.compiled`): renewed by
-#: ``scripts/restamp_compiled.py`` whenever they change, so that numba's cache of this file is not
-#: reused with their old code.
-CALLEES_SHA256 = "39ac49183261f7a72c38949f83e2d09dae8e10069bfd21ee2bb31a6794dc0fb7"
+from .rng import STREAM_CA, STREAM_SC, TWO32, draws
 
 U64 = np.uint64
 #: Index of each counter in a counts vector.
@@ -141,7 +135,7 @@ class NetworkSpec:
 
 @dataclass(frozen=True)
 class PathArrays:
-    """What the compiled schedule functions need for one path."""
+    """What the schedule functions (and the engine's kernel) need for one path."""
 
     drop_threshold: int
     qtable: np.ndarray
@@ -163,59 +157,78 @@ def path_arrays(net: NetworkSpec) -> tuple[PathArrays, PathArrays]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Compiled schedule: the fate of every packet of one path in one episode.
+# The schedule: the fate of every packet of one path in one episode (numpy, many lanes at once).
+# The engine's C kernel writes these rules again (ncs_engine/ncs_kernel.h, general.c, lockstep.c);
+# tests/test_kernel.py ties it to the functions here.
 # ---------------------------------------------------------------------------------------------
 
-@njit(cache=True)
-def packet_arrivals(seed, stream, n_packets, m, h, drop_thr, qtable, trace, keys):
-    """Draw the fate of packets ``0 .. n_packets-1`` of one path.
+BIG = np.int64(1) << np.int64(62)
 
-    Writes ``keys[k]``: the packet's exact arrival time in fixed point, ``round(t / h * 2**KEY_BITS)``
+
+def delay_of_draws(z: np.ndarray, first: np.ndarray, qtable: np.ndarray, trace: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The delays (s) of the draws ``z`` (L, n) of streams whose draw 0 was ``first`` (L,), and
+    which packets the trace marks lost (a negative value): the quantile table at the draw's low 32
+    bits, linearly interpolated, or the trace replayed from offset ``first % len(trace)``."""
+    n_tr = trace.shape[0]
+    n = z.shape[1]
+    if n_tr > 0:
+        offset = (first % U64(n_tr)).astype(np.int64)
+        d = trace[(offset[:, None] + np.arange(n, dtype=np.int64)[None, :]) % n_tr]
+        return d, d < 0.0
+    u = (z & U64(0xFFFFFFFF)).astype(np.int64).astype(np.float64) * (1.0 / TWO32)
+    n_q = qtable.shape[0] - 1
+    if n_q == 1:
+        d = qtable[0] + u * (qtable[1] - qtable[0])
+    else:
+        pos = u * n_q
+        i = pos.astype(np.int64)
+        d = qtable[i] + (pos - i) * (qtable[i + 1] - qtable[i])
+    return d, np.zeros(z.shape, np.bool_)
+
+
+def packet_arrivals_batch(seeds, stream: int, n_packets: int, m: int, h: float, drop_thr: int,
+                          qtable: np.ndarray, trace: np.ndarray) -> np.ndarray:
+    """The fates of packets ``0 .. n_packets-1`` of one path for many lanes at once.
+
+    Parameters
+    ----------
+    seeds : array_like of int
+        One seed per lane, in [0, 2**63).
+    stream : int
+        The path's stream id (:data:`~ncs_netem.rng.STREAM_SC`, :data:`~ncs_netem.rng.STREAM_CA`).
+    n_packets, m, h, drop_thr, qtable, trace
+        Packets per lane, plant ticks per sampling period (packet ``k`` is sent at tick ``k m``),
+        tick length (s), loss threshold and delay law (:class:`PathArrays`).
+
+    Returns
+    -------
+    keys : (L, n_packets) int64
+        Each packet's arrival time in fixed point, ``k m 2**KEY_BITS + round(delay / h * 2**KEY_BITS)``,
+        or -1 if the network lost it.
+    """
+    qtable = np.asarray(qtable, dtype=float)
+    trace = np.asarray(trace, dtype=float)
+    first, z = draws(seeds, stream, n_packets)
+    d, lost = delay_of_draws(z, first, qtable, trace)
+    lost |= (z >> U64(32)) < U64(drop_thr)
+    step = np.int64(m) * np.int64(KEY_ONE)
+    keys = np.arange(n_packets, dtype=np.int64)[None, :] * step + (d * (KEY_ONE / h) + 0.5).astype(np.int64)
+    keys[lost] = -1
+    return keys
+
+
+def packet_arrivals(seed, stream, n_packets, m, h, drop_thr, qtable, trace, keys):
+    """Draw the fate of packets ``0 .. n_packets-1`` of one path (one lane of
+    :func:`packet_arrivals_batch`), into ``keys``.
+
+    ``keys[k]``: the packet's exact arrival time in fixed point, ``round(t / h * 2**KEY_BITS)``
     (ticks of the plant grid times 2**20), or -1 if the network lost it. Resolution 2**-20 tick
     (about 1 ns at h = 1 ms); packets whose keys are equal arrived together (older first).
-    The xoshiro256+ step of :func:`ncs_netem.rng.next_u64` is inlined here on local variables.
     """
-    state = np.zeros(4, dtype=np.uint64)
-    seed_state(seed, stream, state)
-    first = next_u64(state)
-    s0, s1, s2, s3 = state[0], state[1], state[2], state[3]
-    n_tr = trace.shape[0]
-    offset = 0
-    if n_tr > 0:
-        offset = np.int64(first % U64(n_tr))
-    n_q = qtable.shape[0] - 1
-    q0 = qtable[0]
-    span = qtable[1] - qtable[0]
-    thr = U64(drop_thr)
-    inv32 = 1.0 / TWO32
-    scale = KEY_ONE / h
-    step = np.int64(m) * np.int64(KEY_ONE)
-    for k in range(n_packets):
-        z = s0 + s3
-        t = s1 << U64(17)
-        s2 ^= s0
-        s3 ^= s1
-        s1 ^= s2
-        s0 ^= s3
-        s2 ^= t
-        s3 = (s3 << U64(45)) | (s3 >> U64(19))
-        lost = (z >> U64(32)) < thr
-        if n_tr > 0:
-            d = trace[(offset + k) % n_tr]
-            lost = lost or d < 0.0
-        else:
-            u = np.float64(np.int64(z & U64(0xFFFFFFFF))) * inv32
-            if n_q == 1:
-                d = q0 + u * span
-            else:
-                pos = u * n_q
-                i = np.int64(pos)
-                d = qtable[i] + (pos - i) * (qtable[i + 1] - qtable[i])
-        key = k * step + np.int64(d * scale + 0.5)
-        keys[k] = -1 if lost else key
+    keys[:n_packets] = packet_arrivals_batch(np.array([seed], np.int64), stream, n_packets, m, h, drop_thr,
+                                             qtable, trace)[0]
 
 
-@njit(cache=True)
 def arrival_tick(key, exclusive):
     """Plant tick at which a packet with arrival ``key`` is taken (module docstring)."""
     if exclusive:
@@ -223,93 +236,91 @@ def arrival_tick(key, exclusive):
     return (key + (KEY_ONE - 1)) >> KEY_BITS
 
 
-@njit(cache=True)
-def receiver_events(keys, n_packets, n_ticks, tso, exclusive, ev_tick, ev_q, counts, order):
-    """Turn arrivals into the receiver's hold changes.
+def tso_accepted(keys: np.ndarray, n_ticks: int, exclusive: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The TSO buffer's verdict on every packet of many lanes, ``keys`` (L, n) (-1: lost).
+
+    Packet ``q`` is accepted iff it arrives within the horizon and strictly before every newer
+    packet that arrives within the horizon (equal keys: the older goes first, and is accepted); it
+    changes the held value at its tick iff no newer packet lands at or before that tick. Returns
+    ``(accepted, changes, late)`` boolean arrays (L, n).
+    """
+    bias = np.int64(KEY_ONE) if exclusive else np.int64(KEY_ONE - 1)
+    late_key = (np.int64(n_ticks) << np.int64(KEY_BITS)) - bias
+    lost = keys < 0
+    kq = np.where(lost, BIG, keys)
+    # the smallest key of the newer packets (a lost one counts as BIG; none: BIG)
+    newer = np.full(kq.shape, BIG, np.int64)
+    if kq.shape[1] > 1:
+        newer[:, :-1] = np.minimum.accumulate(kq[:, :0:-1], axis=1)[:, ::-1]
+    accepted = kq <= np.minimum(newer, late_key - 1)
+    tick = (kq + bias) >> KEY_BITS
+    newer_tick = np.minimum((newer + bias) >> KEY_BITS, n_ticks)
+    changes = tick < newer_tick
+    late = (kq >= late_key) & ~lost
+    return accepted, changes, late
+
+
+def receiver_events_batch(keys: np.ndarray, n_ticks: int, tso: bool,
+                          exclusive: bool) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """The receiver's hold changes of many lanes at once, ``keys`` (L, n) (-1: lost).
+
+    Returns one ``(ev_tick, ev_q)`` pair per lane (sorted by tick, at most one event per tick:
+    after the events with ``ev_tick <= j`` the receiver holds packet ``ev_q[last]`` at tick ``j``)
+    and the counts (L, 5): sent, dropped, discarded, delivered, in_flight.
+    """
+    keys = np.asarray(keys, dtype=np.int64)
+    L, n = keys.shape
+    lost = keys < 0
+    counts = np.zeros((L, 5), np.int64)
+    counts[:, 0] = n
+    counts[:, 1] = lost.sum(axis=1)
+    events = []
+    if tso:
+        accepted, changes, late = tso_accepted(keys, n_ticks, exclusive)
+        counts[:, 4] = late.sum(axis=1)
+        counts[:, 2] = n - counts[:, 1] - counts[:, 4] - accepted.sum(axis=1)
+        ticks = arrival_tick(keys, exclusive)
+        for lane in range(L):
+            q = np.flatnonzero(changes[lane])
+            events.append((ticks[lane, q], q))
+    else:
+        t_all = arrival_tick(keys, exclusive)
+        counts[:, 4] = (~lost & (t_all >= n_ticks)).sum(axis=1)
+        for lane in range(L):
+            k, t = keys[lane], t_all[lane]
+            qv = np.flatnonzero(~lost[lane] & (t < n_ticks))
+            qv = qv[np.argsort(k[qv], kind="stable")]  # by arrival time, older first on ties
+            tv = t[qv]
+            last = np.ones(qv.size, np.bool_)  # the last arrival of a tick is what the receiver holds
+            last[:-1] = tv[1:] != tv[:-1]
+            events.append((tv[last], qv[last]))
+    counts[:, 3] = n - counts[:, 1] - counts[:, 2] - counts[:, 4]
+    return events, counts
+
+
+def receiver_events(keys, n_packets, n_ticks, tso, exclusive, ev_tick, ev_q, counts, order=None):
+    """Turn arrivals into the receiver's hold changes (one lane of :func:`receiver_events_batch`).
 
     After all events with ``ev_tick <= j`` are applied in order, the receiver holds packet
     ``ev_q[last]`` at tick ``j``. Events are sorted by tick, at most one per tick. Also fills
     ``counts`` (sent, dropped, discarded, delivered, in_flight). Returns the number of events;
-    ``ev_tick[n]`` is set to a sentinel past the horizon.
+    ``ev_tick[n]`` is set to a sentinel past the horizon. ``order`` (scratch space of an earlier
+    version) is accepted and not used.
     """
-    big = np.int64(1) << np.int64(62)
-    n_drop = 0
-    n_late = 0
-    n_disc = 0
-    ne = 0
-    if tso:
-        # Scan from the newest packet back. Packet q is accepted iff it arrives strictly before
-        # every newer packet that arrives within the horizon; it changes the held value at its
-        # tick iff no such newer packet lands at or before that tick. Written without branches
-        # (the outcomes are random) and with the fewest operations per packet: a lost packet's
-        # key is taken as ``big``, so that "valid" is one comparison (``key < late_key``, the
-        # first key whose tick is past the horizon) and the running minima, started just inside
-        # the horizon, are never lowered by an invalid packet; "accepted" then implies valid,
-        # and "changes the held value" implies accepted (a newer packet arriving no later has a
-        # tick at or before this one's).
-        # arrival tick as one shift: floor(key) + 1 = (key + 2**20) >> 20, ceil(key) =
-        # (key + 2**20 - 1) >> 20
-        bias = np.int64(KEY_ONE) if exclusive else np.int64(KEY_ONE - 1)
-        late_key = (np.int64(n_ticks) << np.int64(KEY_BITS)) - bias
-        min_key = late_key - 1  # accepted: key <= min_key (equal keys: the older goes first)
-        min_tick = np.int64(n_ticks)
-        n_acc = 0
-        for q in range(n_packets - 1, -1, -1):
-            kr = keys[q]
-            lost = kr < 0
-            kq = big if lost else kr
-            t = (kq + bias) >> KEY_BITS
-            n_drop += lost
-            n_late += (kq >= late_key) & (~lost)
-            n_acc += kq <= min_key
-            min_key = min(min_key, kq)
-            order[ne] = q
-            ne += t < min_tick
-            min_tick = min(min_tick, t)
-        n_disc = n_packets - n_drop - n_late - n_acc
-        for i in range(ne):  # newest first -> oldest first
-            q = order[ne - 1 - i]
-            ev_tick[i] = (keys[q] + bias) >> KEY_BITS
-            ev_q[i] = q
-    else:
-        n = 0
-        for q in range(n_packets):
-            kq = keys[q]
-            if kq < 0:
-                n_drop += 1
-                continue
-            if arrival_tick(kq, exclusive) >= n_ticks:
-                n_late += 1
-                continue
-            # insertion by arrival time, older first on ties (arrivals are nearly sorted)
-            i = n
-            while i > 0 and keys[order[i - 1]] > kq:
-                order[i] = order[i - 1]
-                i -= 1
-            order[i] = q
-            n += 1
-        for i in range(n):
-            q = order[i]
-            t = arrival_tick(keys[q], exclusive)
-            if ne > 0 and ev_tick[ne - 1] == t:
-                ev_q[ne - 1] = q
-            else:
-                ev_tick[ne] = t
-                ev_q[ne] = q
-                ne += 1
-    counts[0] = n_packets
-    counts[1] = n_drop
-    counts[2] = n_disc
-    counts[3] = n_packets - n_drop - n_disc - n_late
-    counts[4] = n_late
-    ev_tick[ne] = big
+    events, c = receiver_events_batch(np.asarray(keys[:n_packets], dtype=np.int64)[None, :], n_ticks, tso, exclusive)
+    t, q = events[0]
+    ne = q.size
+    ev_tick[:ne] = t
+    ev_q[:ne] = q
+    counts[:5] = c[0]
+    ev_tick[ne] = BIG
     ev_q[ne] = -1
     return ne
 
 
 @dataclass
 class PathSchedule:
-    """The drawn fate of one path's packets for one lane (a Python view of the compiled output).
+    """The drawn fate of one path's packets for one lane.
 
     ``keys`` (fixed-point arrival times, -1 lost), ``ticks`` (arrival tick, -1 lost), ``delays``
     (seconds as quantised, nan if lost), the receiver's hold changes ``ev_tick``/``ev_q`` and the
@@ -328,22 +339,35 @@ class PathSchedule:
         return dict(zip(COUNT_FIELDS, (int(c) for c in self.counts)))
 
 
-def schedule(path: PathArrays, seed: int, n_packets: int, m: int, h: float, n_ticks: int) -> PathSchedule:
-    """Draw one lane's schedule for one path (the same compiled code the engine runs)."""
-    seed = v.integer("seed", seed, lo=0, hi=2**63 - 1)
-    keys = np.empty(n_packets, np.int64)
-    packet_arrivals(seed, path.stream, n_packets, m, h, path.drop_threshold, path.qtable, path.trace, keys)
-    ev_tick = np.empty(n_packets + 1, np.int64)
-    ev_q = np.empty(n_packets + 1, np.int64)
-    counts = np.zeros(5, np.int64)
-    order = np.empty(n_packets, np.int64)
-    ne = receiver_events(keys, n_packets, n_ticks, path.tso, path.exclusive, ev_tick, ev_q, counts, order)
+def schedules(path: PathArrays, seeds, n_packets: int, m: int, h: float, n_ticks: int) -> list[PathSchedule]:
+    """Draw many lanes' schedules of one path at once, one :class:`PathSchedule` per seed.
+
+    The draws, fates and TSO verdicts of all lanes are computed together
+    (:func:`packet_arrivals_batch`, :func:`receiver_events_batch`).
+    """
+    s = np.atleast_1d(np.asarray(seeds))
+    if s.dtype.kind not in "iu" or (s.size and (s.min() < 0 or s.max() > 2**63 - 1)):
+        bad = [x for x in s.ravel().tolist() if not (isinstance(x, int) and 0 <= x < 2**63)]
+        v.integer("seed", bad[0] if bad else s.ravel()[0], lo=0, hi=2**63 - 1)
+    keys = packet_arrivals_batch(s.astype(np.int64), path.stream, n_packets, m, h, path.drop_threshold,
+                                 path.qtable, path.trace)
+    events, counts = receiver_events_batch(keys, n_ticks, path.tso, path.exclusive)
     lost = keys < 0
-    if path.exclusive:
-        ticks = (keys >> KEY_BITS) + 1
-    else:
-        ticks = (keys + (KEY_ONE - 1)) >> KEY_BITS
-    ticks = np.where(lost, -1, ticks)
+    ticks = np.where(lost, -1, arrival_tick(keys, path.exclusive))
     sent = np.arange(n_packets, dtype=np.int64) * m * KEY_ONE
-    delays = np.where(lost, np.nan, (keys - sent) / KEY_ONE * h)
-    return PathSchedule(keys, ticks, delays, ev_tick, ev_q, counts, int(ne))
+    delays = np.where(lost, np.nan, (keys - sent[None, :]) / KEY_ONE * h)
+    out = []
+    for lane, (t, q) in enumerate(events):
+        ne = q.size
+        ev_tick = np.empty(n_packets + 1, np.int64)
+        ev_q = np.empty(n_packets + 1, np.int64)
+        ev_tick[:ne], ev_q[:ne] = t, q
+        ev_tick[ne], ev_q[ne] = BIG, -1
+        out.append(PathSchedule(keys[lane], ticks[lane], delays[lane], ev_tick, ev_q, counts[lane], int(ne)))
+    return out
+
+
+def schedule(path: PathArrays, seed: int, n_packets: int, m: int, h: float, n_ticks: int) -> PathSchedule:
+    """Draw one lane's schedule for one path (:func:`schedules` of one seed)."""
+    seed = v.integer("seed", seed, lo=0, hi=2**63 - 1)
+    return schedules(path, [seed], n_packets, m, h, n_ticks)[0]

@@ -1,6 +1,6 @@
 """``ncs netem relay``: the topic relay (:mod:`ncs_netem.topic_relay`) from the command line.
 
-Registered by ``ncs_engine.cli``; rclpy is imported only when the command runs.
+Registered into ``ncs`` by the ``ncs.commands`` entry point ``netem`` of this package's setup.py; rclpy is imported only when the command runs.
 """
 from __future__ import annotations
 

@@ -116,17 +116,33 @@ class _Truncated(DelayDistribution):
         return np.maximum.accumulate(q)
 
 
-class TruncNormal(_Truncated):
+class _TwoParameter(_Truncated):
+    """A law of two parameters (named by ``_fields[:2]``, checked by ``_checks``) of
+    :mod:`scipy.stats` (:meth:`_law`), truncated to ``[lo, hi]``."""
+
+    _checks = (v.real, v.positive)
+
+    def _set(self, a: float, b: float, lo: float, hi: float) -> None:
+        for name, check, value in zip(self._fields[:2], self._checks, (a, b)):
+            setattr(self, name, check(f"{self.kind} delay {name}", value))
+        self.lo, self.hi = _bounds(lo, hi)
+
+    def _law(self, stats):
+        raise NotImplementedError
+
+    def _frozen(self):
+        from scipy import stats
+        return self._law(stats)
+
+
+class TruncNormal(_TwoParameter):
     kind = "normal"
     _fields = ("mean", "std", "lo", "hi")
 
     def __init__(self, mean: float, std: float, lo: float = 0.0, hi: float = 0.1):
-        self.mean = v.real("normal delay mean", mean)
-        self.std = v.positive("normal delay std", std)
-        self.lo, self.hi = _bounds(lo, hi)
+        self._set(mean, std, lo, hi)
 
-    def _frozen(self):
-        from scipy import stats
+    def _law(self, stats):
         return stats.norm(self.mean, self.std)
 
 
@@ -143,45 +159,38 @@ class Exponential(_Truncated):
         return stats.expon(scale=self.scale)
 
 
-class Gamma(_Truncated):
+class Gamma(_TwoParameter):
     kind = "gamma"
     _fields = ("shape", "scale", "lo", "hi")
+    _checks = (v.positive, v.positive)
 
     def __init__(self, shape: float, scale: float, lo: float = 0.0, hi: float = 0.1):
-        self.shape = v.positive("gamma delay shape", shape)
-        self.scale = v.positive("gamma delay scale", scale)
-        self.lo, self.hi = _bounds(lo, hi)
+        self._set(shape, scale, lo, hi)
 
-    def _frozen(self):
-        from scipy import stats
+    def _law(self, stats):
         return stats.gamma(self.shape, scale=self.scale)
 
 
-class Weibull(_Truncated):
+class Weibull(_TwoParameter):
     kind = "weibull"
     _fields = ("shape", "scale", "lo", "hi")
+    _checks = (v.positive, v.positive)
 
     def __init__(self, shape: float, scale: float, lo: float = 0.0, hi: float = 0.1):
-        self.shape = v.positive("weibull delay shape", shape)
-        self.scale = v.positive("weibull delay scale", scale)
-        self.lo, self.hi = _bounds(lo, hi)
+        self._set(shape, scale, lo, hi)
 
-    def _frozen(self):
-        from scipy import stats
+    def _law(self, stats):
         return stats.weibull_min(self.shape, scale=self.scale)
 
 
-class LogNormal(_Truncated):
+class LogNormal(_TwoParameter):
     kind = "lognormal"
     _fields = ("mu", "sigma", "lo", "hi")
 
     def __init__(self, mu: float, sigma: float, lo: float = 0.0, hi: float = 0.1):
-        self.mu = v.real("lognormal delay mu", mu)
-        self.sigma = v.positive("lognormal delay sigma", sigma)
-        self.lo, self.hi = _bounds(lo, hi)
+        self._set(mu, sigma, lo, hi)
 
-    def _frozen(self):
-        from scipy import stats
+    def _law(self, stats):
         return stats.lognorm(self.sigma, scale=math.exp(self.mu))
 
 

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .channel import COUNT_FIELDS, PathArrays, schedule
+from .channel import COUNT_FIELDS, PathArrays, schedules
 
 
 class LaneRelay:
     """One path for ``L`` lanes: hold values until their arrival tick, release the accepted ones."""
 
     def __init__(self, path: PathArrays, seeds, n_packets: int, m: int, h: float, n_ticks: int):
-        scheds = [schedule(path, int(s), n_packets, m, h, n_ticks) for s in seeds]
+        scheds = schedules(path, [int(s) for s in seeds], n_packets, m, h, n_ticks)   # every lane at once
         L, K = len(scheds), n_packets
         self.L, self.K = L, K
         keys = np.array([s.keys for s in scheds])            # (L, K)

@@ -25,14 +25,11 @@ from .rng import STREAM_CA, STREAM_SC
 _LOOP_MAX = 16
 
 
-def hold_last(lane: np.ndarray, values: np.ndarray, held: np.ndarray) -> np.ndarray:
-    """Apply accepted packets, in arrival order, to a receiver's hold: of several packets of one
-    lane the last one counts. ``held`` is changed in place and returned."""
-    if lane.size:
-        _, first_from_end = np.unique(lane[::-1], return_index=True)
-        last = lane.size - 1 - first_from_end
-        held[lane[last]] = values[last]
-    return held
+def _newest_stamp(path: LaneRelay, last_ticks: np.ndarray) -> np.ndarray:
+    """Per threshold tick, the newest stamp among the path's accepted packets arriving by it (-1: none)."""
+    newest = np.maximum.accumulate(path.ev_stamp) if path.ev_stamp.size else np.zeros(0, np.int64)
+    q = np.searchsorted(path.ev_tick, last_ticks, side="right")
+    return np.where(q > 0, newest[np.maximum(q - 1, 0)] if newest.size else -1, -1).astype(np.int64)
 
 
 class LoopNetwork:
@@ -47,8 +44,12 @@ class LoopNetwork:
     grid : TimeGrid
         Sampling period, plant tick and horizon.
 
-    Instants must be given in order: :meth:`measure` for instants ``0 .. K - 1`` and
-    :meth:`actuate` for the same instants, each at most once.
+    Instants must be given in order, each at most once: the lock-step's :meth:`measure` (a sample,
+    then the hold at its instant) and :meth:`actuate` (a command, then the actuator's input in its
+    period) for instants ``0 .. K - 1``; or, to run ahead where the packet fates allow, the four
+    steps apart: :meth:`sample`, :meth:`hold` once :meth:`can_hold`, :meth:`command`, :meth:`held`
+    once :meth:`can_held` (a hold reads only the packets that have arrived by then, which the
+    fates name in advance: :attr:`sc_needs`, :attr:`ca_needs`).
     """
 
     def __init__(self, network: NetworkSpec, seeds, grid: TimeGrid):
@@ -65,78 +66,119 @@ class LoopNetwork:
         self.y_held = np.zeros(self.L)                      # no measurement yet: the controller holds 0
         self.y_origin = np.full(self.L, -1, dtype=np.int64)
         self.u_held = np.zeros(self.L)                      # no command yet: the actuator holds 0
-        self.next_measure = 0
-        self.next_actuate = 0
+        self.next_sample = self.next_measure = 0            # samples sent / instants held
+        self.next_command = self.next_actuate = 0           # commands sent / periods held
+        # the newest sample the hold at instant k reads (-1: none), and the newest command the
+        # actuator's hold in period k reads: what each waits for, known from the packet fates
+        self.sc_needs = _newest_stamp(self.sc, np.arange(self.K) * self.m)
+        self.ca_needs = _newest_stamp(self.ca, np.arange(1, self.K + 1) * self.m - 1)
 
     def _check(self, what: str, k0: int, n: int, expected: int) -> None:
         if k0 != expected or n < 1 or k0 + n > self.K:
             raise NCSValueError(what, f"instants from {expected} on, within 0..{self.K - 1}",
                                 f"{n} instants from {k0}")
 
-    def measure(self, k0: int, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The sensor sends ``y`` (shape ``(n, L)``: instants ``k0 .. k0 + n - 1``, or ``(L,)``
-        for one instant): ``(value, origin)`` of shape ``(n, L)``, what the controller holds at
-        each of those instants and the instant each held value was sampled at (-1: nothing
-        arrived yet, value 0)."""
+    def sample(self, k0: int, y: np.ndarray) -> None:
+        """The sensor sends ``y`` (shape ``(n, L)``: instants ``k0 .. k0 + n - 1``, or ``(L,)``)."""
         y = np.asarray(y, float)
         y = y[None, :] if y.ndim == 1 else y
         n = y.shape[0]
-        self._check("measure", k0, n, self.next_measure)
+        self._check("measure", k0, n, self.next_sample)
         if y.shape[1:] != (self.L,):
             raise NCSValueError("measure", f"samples of {self.L} lanes", f"shape {y.shape}")
-        value = np.empty((n, self.L))
-        origin = np.empty((n, self.L), np.int64)
-        sc = self.sc
         for i in range(n):
-            sc.send(k0 + i, y[i])
-        for i in range(n):
-            p, q = sc.release_span((k0 + i) * self.m)
-            if q - p > _LOOP_MAX:
-                lane, stamp = sc.ev_lane[p:q], sc.ev_stamp[p:q]
-                hold_last(lane, sc.values[lane, stamp], self.y_held)
-                hold_last(lane, stamp, self.y_origin)
-            else:                      # few arrivals (one lane): in arrival order, the last one counts
-                for j in range(p, q):
-                    lane, stamp = sc.ev_lane[j], sc.ev_stamp[j]
-                    self.y_held[lane] = sc.values[lane, stamp]
-                    self.y_origin[lane] = stamp
-            value[i], origin[i] = self.y_held, self.y_origin
+            self.sc.send(k0 + i, y[i])
+        self.next_sample = k0 + n
+
+    def can_hold(self, k: int) -> bool:
+        """Whether the controller's hold at instant ``k`` (the next one) is known: every sample it
+        reads has been sent (:attr:`sc_needs`; with the ``exclusive`` rule never sample ``k``)."""
+        return k == self.next_measure < self.K and self.sc_needs[k] < self.next_sample
+
+    def hold(self, k0: int, n: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """``(value, origin)`` of shape ``(n, L)``: what the controller holds at instants
+        ``k0 .. k0 + n - 1`` and the instant each held value was sampled at (-1: nothing arrived
+        yet, value 0); refused unless every sample they read has been sent."""
+        self._check("hold", k0, n, self.next_measure)
+        if self.sc_needs[k0 + n - 1] >= self.next_sample:
+            raise NCSValueError("hold", f"samples up to instant {self.sc_needs[k0 + n - 1]} sent first",
+                                f"samples up to instant {self.next_sample - 1}")
+        sc, m = self.sc, self.m
+        p, q = sc.release_span((k0 + n - 1) * m)      # instant k0 + i holds what arrived by tick (k0 + i) m
+        if q - p > max(_LOOP_MAX, 0):
+            lane, stamp, tick = sc.ev_lane[p:q], sc.ev_stamp[p:q], sc.ev_tick[p:q]
+            row = np.maximum(-(-tick // m) - k0, 0)    # the first of the n instants that holds each arrival
+            # per (instant, lane) the last arrival (arrival order = event order), then held on
+            last = np.full((n, self.L), -1, np.int64)
+            np.maximum.at(last, (row, lane), np.arange(q - p))
+            last = np.maximum.accumulate(last, axis=0)
+            has = last >= 0
+            j = np.maximum(last, 0)
+            value = np.where(has, sc.values[lane[j], stamp[j]], self.y_held[None, :])
+            origin = np.where(has, stamp[j], self.y_origin[None, :])
+            self.y_held, self.y_origin = value[-1].copy(), origin[-1].copy()
+        else:                          # few arrivals (one lane): in arrival order, the last one counts
+            value = np.empty((n, self.L))
+            origin = np.empty((n, self.L), np.int64)
+            j = p
+            for i in range(n):
+                while j < q and sc.ev_tick[j] <= (k0 + i) * m:
+                    ln, st = sc.ev_lane[j], sc.ev_stamp[j]
+                    self.y_held[ln] = sc.values[ln, st]
+                    self.y_origin[ln] = st
+                    j += 1
+                value[i], origin[i] = self.y_held, self.y_origin
         self.next_measure = k0 + n
         return value, origin
 
-    def actuate(self, k0: int, u: np.ndarray) -> np.ndarray:
-        """The controller sends ``u`` (shape ``(n, L)`` or ``(L,)``) at instants ``k0 ..``: the
-        value the actuator holds in every plant tick of those periods, shape ``(L, n m)`` (0 until
-        a first command has landed)."""
+    def measure(self, k0: int, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`sample` then :meth:`hold` of the same instants (the lock-step's order)."""
+        self.sample(k0, y)
+        return self.hold(k0, self.next_sample - k0)
+
+    def command(self, k0: int, u: np.ndarray) -> None:
+        """The controller sends ``u`` (shape ``(n, L)`` or ``(L,)``) at instants ``k0 ..``, each
+        after its measurement."""
         u = np.asarray(u, float)
         u = u[None, :] if u.ndim == 1 else u
         n = u.shape[0]
-        self._check("actuate", k0, n, self.next_actuate)
+        self._check("actuate", k0, n, self.next_command)
         if k0 + n > self.next_measure:
             raise NCSValueError("actuate", f"commands of instants already measured (up to {self.next_measure - 1})",
                                 f"instants {k0}..{k0 + n - 1}")
         if u.shape[1:] != (self.L,):
             raise NCSValueError("actuate", f"commands of {self.L} lanes", f"shape {u.shape}")
-        ca = self.ca
         for i in range(n):
-            ca.send(k0 + i, u[i])
+            self.ca.send(k0 + i, u[i])
+        self.next_command = k0 + n
+
+    def can_held(self, k: int) -> bool:
+        """Whether the actuator's input in period ``k`` (the next one) is known: every command
+        landing in it has been sent (:attr:`ca_needs`)."""
+        return k == self.next_actuate < self.K and self.ca_needs[k] < self.next_command
+
+    def held(self, k0: int, n: int = 1) -> np.ndarray:
+        """The value the actuator holds in every plant tick of periods ``k0 .. k0 + n - 1``, shape
+        ``(L, n m)`` (0 until a first command has landed); refused unless every command landing
+        in them has been sent."""
+        self._check("held", k0, n, self.next_actuate)
+        if self.ca_needs[k0 + n - 1] >= self.next_command:
+            raise NCSValueError("held", f"commands up to instant {self.ca_needs[k0 + n - 1]} sent first",
+                                f"commands up to instant {self.next_command - 1}")
+        ca = self.ca
         nt = n * self.m
         t0 = k0 * self.m
         p, q = ca.release_span(t0 + nt - 1)
-        if q - p > _LOOP_MAX:
+        if q - p > max(_LOOP_MAX, 0):
             lane, stamp, tick = ca.ev_lane[p:q], ca.ev_stamp[p:q], ca.ev_tick[p:q]
             val = ca.values[lane, stamp]
             off = np.maximum(tick - t0, 0)
-            # per (lane, tick) the last command landed in it, then held until the next one lands
-            cell = lane * nt + off
-            landed = np.zeros((self.L, nt), bool)
-            value = np.zeros((self.L, nt))
-            _, first_from_end = np.unique(cell[::-1], return_index=True)
-            keep = cell.size - 1 - first_from_end
-            landed[lane[keep], off[keep]] = True
-            value[lane[keep], off[keep]] = val[keep]
-            last = np.maximum.accumulate(np.where(landed, np.arange(nt), -1), axis=1)
-            held = np.where(last >= 0, np.take_along_axis(value, np.maximum(last, 0), axis=1), self.u_held[:, None])
+            # per (lane, tick) the last command landed in it (landing order = event order), then
+            # held until the next one lands
+            last = np.full((self.L, nt), -1, np.int64)
+            np.maximum.at(last, (lane, off), np.arange(q - p))
+            last = np.maximum.accumulate(last, axis=1)
+            held = np.where(last >= 0, val[np.maximum(last, 0)], self.u_held[:, None])
         else:                          # few landings: each holds from its tick on, in landing order
             held = np.repeat(self.u_held[:, None], nt, axis=1)
             for j in range(p, q):
@@ -145,6 +187,12 @@ class LoopNetwork:
         self.u_held = held[:, -1].copy()
         self.next_actuate = k0 + n
         return held
+
+    def actuate(self, k0: int, u: np.ndarray) -> np.ndarray:
+        """:meth:`command` then :meth:`held` of the same periods (the lock-step's order)."""
+        self._check("actuate", k0, np.atleast_2d(u).shape[0], self.next_actuate)
+        self.command(k0, u)
+        return self.held(k0, self.next_command - k0)
 
     @property
     def done(self) -> bool:

@@ -5,12 +5,16 @@ It serves the ``/ncs/run_episode`` action (ncs_interfaces/action/RunEpisode). Fo
 checks the loop's description against its own parameters, waits until every participant of the
 protocol's topics is there (naming the one it waits for), calls ``~/prepare`` on the project's
 own nodes that take part (plant, controller, recorder; an outside node has none), calls the
-plant's ``/ncs/plant/reset``, and then runs the lock-step: on the sensor's sample of instant k it
-publishes ``/clock = k Ts`` and the measurement the controller holds at instant k; on the
-controller's command for instant k, the input the actuator holds in every plant tick of period k.
-Network and receivers are :class:`ncs_netem.loop.LoopNetwork` (the engine's packet fates, TSO
-buffers and hold rules). At the end it publishes the per-path packet counts on ``/diagnostics``,
-asks the recorder to close the recording (``/ncs/recorder/close``) and returns the result.
+plant's ``/ncs/plant/reset``, and then relays: it publishes ``/clock = k Ts`` and the measurement
+the controller holds at instant k, and the input the actuator holds in every plant tick of
+period k. Single-lane, each as soon as the packets it holds have come (the packet fates say which
+in advance: ``run_ahead``), so that the plant and the controller work at the same time; lanes
+protocol (and ``run_ahead`` false, and wall-clock pacing), in lock-step: the measurement of
+instant k on the sensor's sample of instant k, the actuation of period k on the command of
+instant k. Network and receivers are :class:`ncs_netem.loop.LoopNetwork` (the engine's packet
+fates, TSO buffers and hold rules). At the end it publishes the per-path packet counts on
+``/diagnostics``, asks the recorder to close the recording (``/ncs/recorder/close``) and returns
+the result.
 
 With ``real_time_factor`` > 0 every instant is held until its wall-clock time; an instant whose
 sample comes later than half a period after that is an overrun, counted against the node that
@@ -28,7 +32,7 @@ from rclpy.node import Node
 from ncs_core import TimeGrid
 from ncs_core.errors import NCSValueError
 from ncs_ros import blocks, topics
-from ncs_ros.params import Param, Parameters
+from ncs_ros.params import Parameters, node_specs
 from ncs_ros.rosnode import lean_events, qos, recorded_qos, spin_main, traced
 from ncs_ros.stamps import instant_of, period_ns, time_msg
 
@@ -36,26 +40,13 @@ from . import delay as dl
 from .channel import COUNT_FIELDS, ChannelSpec, NetworkSpec
 from .loop import LoopNetwork
 
-SPECS = tuple(
-    p for path, label in (("sc", "sensor -> controller"), ("ca", "controller -> actuator")) for p in (
-        Param(f"delay_{path}", "uniform:0:0.1", f"{label} delay law (the --delay vocabulary, ncs_netem.delay.parse)"),
-        Param(f"drop_{path}", 0.1, f"{label} drop probability", 0.0, 1.0),
-        Param(f"tso_{path}", True, f"{label}: time-stamp ordered buffer at the receiver"),
-    )) + (
-    Param("arrival", "exclusive", "when a packet counts as arrived (docs/modelling.md)",
-          choices=("exclusive", "inclusive")),
-    Param("Ts", 0.01, "sampling period [s]", 1e-6, 3600.0),
-    Param("h", 0.001, "plant tick [s]", 1e-9, 3600.0),
-    Param("horizon", 40.0, "episode length T [s]", 1e-6, 1e7),
-    Param("real_time_factor", 0.0, "0: as fast as the lock-step goes; 1: wall-clock pacing (2: twice as fast)",
-          0.0, 1e3),
-    Param("wait_timeout", 60.0, "seconds to wait for a participant, a service or a message before the episode "
-                                "fails naming it", 0.1, 86400.0, live=True),
-    Param("feedback_every", 100, "action feedback every this many sampling instants", 1, 10**9, integer=True,
-          live=True),
-)
+SPECS = node_specs("netem")
 
 ROLES = ("plant", "controller", "recorder")
+#: single-lane protocol: the most measurements the controller has not answered yet, and actuations
+#: the plant has not answered yet (the lock-step subscriptions keep the last 64; docs/ros2.md asks
+#: an outside node's subscription for a depth of at least this)
+AHEAD = 16
 
 
 def network_of(v: dict) -> NetworkSpec:
@@ -71,6 +62,13 @@ def check_values(v: dict) -> None:
 
 class EpisodeFailed(RuntimeError):
     pass
+
+
+class _Pause:
+    """Awaited by the conductor: give control back until the next wake-up."""
+
+    def __await__(self):
+        yield
 
 
 class Episode:
@@ -90,6 +88,7 @@ class Episode:
         self.hop = {"controller": 0.0, "plant": 0.0}
         self.role_names = {"plant": "plant", "controller": "controller"}
         self.last_feedback = 0
+        self.samples = 0              # sensor samples taken (single-lane: instants 0 .. samples - 1)
         from rclpy.task import Future
         self.done = Future()          # set when the episode ends or fails
         self.gh = None
@@ -129,28 +128,81 @@ class LoopRelayNode(Node):
         self.reset = self.create_client(Trigger, topics.PLANT_RESET)
         self.close = self.create_client(CloseRecording, topics.RECORDER_CLOSE)
         self._m, self._a, self._c = Sample(), Ticks(), Clock()
+        self._y, self._u = np.zeros((1, 1)), np.zeros((1, 1))
+        self._goal = self._conductor = None  # the running goal and its conductor coroutine (see _wake)
+        self._stepping = self._again = False
         self.action = ActionServer(
-            self, RunEpisode, topics.RUN_EPISODE, execute_callback=self.execute,
-            goal_callback=lambda _g: GoalResponse.REJECT if self.ep is not None else GoalResponse.ACCEPT,
+            self, RunEpisode, topics.RUN_EPISODE, execute_callback=self._executed,
+            handle_accepted_callback=self._accepted,
+            goal_callback=lambda _g: GoalResponse.REJECT if self._conductor is not None else GoalResponse.ACCEPT,
             cancel_callback=lambda _g: CancelResponse.ACCEPT)
         from rclpy.clock import Clock as RClock, ClockType
         self._steady = RClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.5, self._watchdog, clock=self._steady)
+        self._poll = self.create_timer(0.05, self._wake, clock=self._steady, autostart=False)  # see _pause
 
     def _busy(self) -> str | None:
         if self.ep is not None:
             return f"episode {self.ep.number} is running"
         return None
 
-    # ---- waiting (coroutines on the node's executor) --------------------------------------------
-    async def _sleep(self, dt: float) -> None:
-        from rclpy.task import Future
-        fut = Future()
-        timer = self.create_timer(dt, lambda: fut.done() or fut.set_result(None), clock=self._steady)
+    # ---- the conductor: a coroutine this node steps itself -------------------------------------
+    # rclpy's EventsExecutor resumes a pending coroutine task at once, again and again, so an
+    # action's execute coroutine that awaits an episode spins a core for the episode's length
+    # (on two cores that halves the lock-step's speed). The goal is therefore deferred
+    # (``handle_accepted_callback``): its conductor coroutine is stepped only when something it
+    # waits for may have changed (a service answer, the episode's end, a one-shot timer while it
+    # polls the graph), and the goal is executed once its result is known (:meth:`_executed`).
+    def _accepted(self, gh) -> None:
+        self._goal, self._conductor = gh, self._conduct(gh)
+        self._wake()
+
+    def _wake(self, *_a) -> None:
+        """Step the conductor until it waits again (re-entrant calls are folded into one more step)."""
+        if self._conductor is None:
+            return
+        if self._stepping:
+            self._again = True
+            return
+        self._stepping = True
         try:
-            await fut
+            self._again = True
+            while self._again and self._conductor is not None:
+                self._again = False
+                gh = self._goal
+                try:
+                    self._conductor.send(None)
+                except StopIteration as stop:
+                    _gh, res, outcome = stop.value
+                except Exception as exc:  # a bug in the conductor: the goal fails with it, the node runs on
+                    from ncs_interfaces.action import RunEpisode
+                    self.get_logger().error(f"episode conductor failed: {type(exc).__name__}: {exc}")
+                    self.ep = None
+                    res, outcome = RunEpisode.Result(success=False, message=f"{type(exc).__name__}: {exc}"), "abort"
+                else:
+                    continue
+                self._goal = self._conductor = None
+                gh.execute(lambda g, res=res, outcome=outcome: self._executed(g, res, outcome))
         finally:
-            self.destroy_timer(timer)
+            self._stepping = False
+
+    def destroy_node(self):
+        """Close a conductor still waiting (stopped mid-goal) while the timers its clean-up uses exist."""
+        conductor, self._goal, self._conductor = self._conductor, None, None
+        if conductor is not None:
+            conductor.close()
+        return super().destroy_node()
+
+    def _executed(self, gh, res=None, outcome: str = "abort"):
+        """The deferred goal's execution: its terminal state and result, known by now."""
+        from ncs_interfaces.action import RunEpisode
+        getattr(gh, {"succeed": "succeed", "canceled": "canceled"}.get(outcome, "abort"))()
+        return res if res is not None else RunEpisode.Result(success=False, message="no conductor")
+
+    async def _answer(self, fut):
+        """Await a service call's future, waking the conductor when it completes."""
+        fut.add_done_callback(self._wake)
+        return await fut
 
     async def _until(self, missing, gh, what_timeout: str) -> None:
         """Poll ``missing()`` (a description of what is missing, or None) until it is None."""
@@ -168,7 +220,18 @@ class LoopRelayNode(Node):
                 said = why
             if time.monotonic() - t0 > timeout:
                 raise EpisodeFailed(f"timed out after {timeout:g} s {why} ({what_timeout})")
-            await self._sleep(0.05)
+            await self._pause(0.05)
+
+    async def _pause(self, dt: float) -> None:
+        """Give control back for about ``dt`` seconds (the conductor's steady timer wakes it)."""
+        t_end = time.monotonic() + dt
+        self._poll.timer_period_ns = max(int(dt * 1e9), 1_000_000)
+        self._poll.reset()
+        try:
+            while time.monotonic() < t_end:
+                await _Pause()
+        finally:
+            self._poll.cancel()
 
     def _endpoints(self, topic: str, subs: bool) -> list:
         info = self.get_subscriptions_info_by_topic(topic) if subs else self.get_publishers_info_by_topic(topic)
@@ -211,21 +274,24 @@ class LoopRelayNode(Node):
         return {n for n, ns in self.get_node_names_and_namespaces() if ns == self.get_namespace()}
 
     # ---- the action ---------------------------------------------------------------------------
-    async def execute(self, gh):
+    async def _conduct(self, gh):
+        """One goal, from its checks to its result: ``(gh, result, "succeed" | "abort" | "canceled")``."""
         from ncs_interfaces.action import RunEpisode
         res = RunEpisode.Result()
         t0 = time.monotonic()
+        outcome = "abort"
         try:
             ep = self._start(gh.request)
             ep.gh = gh
             self.ep = ep
+            ep.done.add_done_callback(self._wake)
             await self._until(lambda: self._missing(ep.names), gh, "the participants of the loop")
             await self._prepare_all(gh, ep)
             await self._until(lambda: None if self.reset.service_is_ready() else
                               f"waiting for the service {topics.PLANT_RESET}: the plant", gh, "the plant's reset")
             ep.t_wall0 = time.monotonic()
             ep.progress = time.monotonic()
-            r = await self.reset.call_async(self._trigger())
+            r = await self._answer(self.reset.call_async(self._trigger()))
             if not r.success:
                 raise EpisodeFailed(f"the plant refused the reset: {r.message}")
             await ep.done
@@ -237,20 +303,17 @@ class LoopRelayNode(Node):
             self.get_logger().info(f"episode {ep.number} complete: {ep.net.K} instants in {wall:.2f} s wall, "
                                    f"recorded to {path}")
             self._fill(res, ep, wall)
-            gh.succeed()
+            outcome = "succeed"
         except (EpisodeFailed, ValueError, TypeError) as exc:
             self.get_logger().error(f"episode failed: {exc}")
             res.success, res.message = False, str(exc)
             res.wall_s = time.monotonic() - t0
             if self.ep is not None:
                 self._fill(res, self.ep, res.wall_s)
-            if gh.is_cancel_requested:
-                gh.canceled()
-            else:
-                gh.abort()
+            outcome = "canceled" if gh.is_cancel_requested else "abort"
         finally:
             self.ep = None
-        return res
+        return gh, res, outcome
 
     def _trigger(self):
         from std_srvs.srv import Trigger
@@ -281,7 +344,9 @@ class LoopRelayNode(Node):
         if rtf > 0 and goal.block > 1:
             raise NCSValueError("block", f"1 under wall-clock pacing (real_time_factor {rtf:g})", goal.block)
         self.count += 1
-        return Episode(self.count, goal, LoopNetwork(net, seeds, grid), grid, goal.protocol, rtf)
+        ep = Episode(self.count, goal, LoopNetwork(net, seeds, grid), grid, goal.protocol, rtf)
+        ep.lock_step = rtf > 0 or not v["run_ahead"]
+        return ep
 
     async def _prepare_all(self, gh, ep: Episode) -> None:
         """``~/prepare`` on the project's own nodes that take part (those the graph shows under their
@@ -298,7 +363,7 @@ class LoopRelayNode(Node):
             req = PrepareEpisode.Request(episode=ep.number, name=g.name or f"episode_{ep.number}",
                                          seeds=[int(s) for s in g.seeds] or [0], block=int(g.block) or 1,
                                          protocol=g.protocol, loop_json=g.loop_json)
-            r = await cli.call_async(req)
+            r = await self._answer(cli.call_async(req))
             if not r.success:
                 raise EpisodeFailed(f"the {role} refused the episode: {r.message}")
 
@@ -314,7 +379,7 @@ class LoopRelayNode(Node):
                   "overruns": ep.overruns}
         req = CloseRecording.Request(episode=ep.number, topics=list(announced), counts=list(announced.values()),
                                      counts_json=json.dumps(counts))
-        r = await self.close.call_async(req)
+        r = await self._answer(self.close.call_async(req))
         if not r.success:
             raise EpisodeFailed(f"the recorder could not close the recording: {r.message}")
         return r.path
@@ -378,11 +443,7 @@ class LoopRelayNode(Node):
             self._fail(f"sensor sample stamped instant {k0}: expected instant {ep.net.next_measure} "
                        f"(one sample per instant, after the actuation of the period before)")
             return None
-        now = time.monotonic()
-        if ep.t_act is not None:
-            ep.hop["plant"] = now - ep.t_act
-        ep.progress = now
-        ep.sent["sensor"] += 1
+        self._arrived(ep, ep.t_act, "plant", "sensor")
         if ep.rtf > 0:
             self._pace(ep, k0)
         self._publish_clock(ep, k0)
@@ -394,51 +455,139 @@ class LoopRelayNode(Node):
         ep.t_meas = time.monotonic()
         return value, origin
 
+    # Single-lane protocol: the relay runs ahead where the packet fates allow. The measurement of
+    # instant k is published as soon as every sample its hold reads has come (with the exclusive
+    # arrival rule never sample k itself, and with delays often none of the last few), the
+    # actuation of period k as soon as every command landing in it has come; so the plant and
+    # the controller work at the same time instead of in turn. At most AHEAD measurements wait for
+    # their commands and AHEAD actuations for their samples (well inside the subscriptions'
+    # depth). Under wall-clock pacing (real_time_factor > 0), or with run_ahead false, every
+    # instant waits for its own sample and command: the lock-step.
+    def _running(self, protocol: str) -> Episode | None:
+        """The episode, if one of ``protocol`` has started (its data are taken), else None."""
+        ep = self.ep
+        return ep if ep is not None and ep.protocol == protocol and ep.t_wall0 is not None else None
+
+    def _instant(self, ep: Episode, msg, sig: str) -> int | None:
+        """The sampling instant a single-lane message's stamp names, or None (the episode failed)."""
+        try:
+            return instant_of(msg.header.stamp, ep.ts_ns)
+        except ValueError as exc:
+            self._fail(f"{ep.names[sig]}: {exc}")
+            return None
+
+    @staticmethod
+    def _arrived(ep, sent_at, hop: str, topic: str) -> None:
+        """Book a message of ``topic`` that came from ``hop``: the hop's time since ``sent_at`` (the
+        relay's publication it answers, if timed), the episode's progress, the count."""
+        now = time.monotonic()
+        if sent_at is not None:
+            ep.hop[hop] = now - sent_at
+        ep.progress = now
+        ep.sent[topic] += 1
+
     @traced
     def on_sensor(self, msg) -> None:
-        ep = self.ep
-        if ep is None or ep.protocol != "single" or ep.t_wall0 is None:
+        ep = self._running("single")
+        k = None if ep is None else self._instant(ep, msg, "sensor")
+        if k is None:
+            return
+        net = ep.net
+        if k != ep.samples or k > net.next_actuate:
+            return self._fail(f"sensor sample stamped instant {k}: expected instant {ep.samples} (one sample per "
+                              f"instant, after the actuation of the period before)")
+        self._arrived(ep, ep.t_act, "plant", "sensor")
+        ep.samples = k + 1
+        if k < net.K:
+            self._y[0, 0] = msg.value
+            net.sample(k, self._y)
+        self._advance(ep)
+
+    @traced
+    def on_command(self, msg) -> None:
+        ep = self._running("single")
+        k = None if ep is None else self._instant(ep, msg, "command")
+        if k is None:
+            return
+        net = ep.net
+        if k != net.next_command or k >= net.next_measure:
+            return self._fail(f"command stamped instant {k}: expected exactly one command per measurement, stamped "
+                              f"with the measurement's header.stamp (instant {net.next_command})")
+        self._arrived(ep, ep.t_meas, "controller", "command")
+        self._u[0, 0] = msg.value
+        net.command(k, self._u)
+        self._advance(ep)
+
+    def _advance(self, ep: Episode) -> None:
+        """Publish every actuation and measurement that is known (in order, within AHEAD), then
+        close the episode once the last sample and command are in."""
+        net, pub, strict = ep.net, self.pub["single"], ep.lock_step
+        while True:
+            k = net.next_actuate
+            act = net.can_held(k) and k - ep.samples < AHEAD - 1 and not (strict and net.next_command <= k)
+            if act:
+                held = net.held(k)
+                a = self._a
+                time_msg(k * ep.ts_ns, a.header.stamp)
+                a.tick = ep.grid.h
+                a.values = array.array("d", held[0].tobytes())
+                pub["actuation"].publish(a)
+                ep.sent["actuation"] += 1
+                ep.t_act = time.monotonic()
+                if ep.gh is not None:
+                    self._feedback(ep.gh, ep)
+            k = net.next_measure
+            meas = net.can_hold(k) and k - net.next_command < AHEAD and not (strict and ep.samples <= k)
+            if meas:
+                if ep.rtf > 0:
+                    self._pace(ep, k)
+                self._publish_clock(ep, k)
+                value, origin = net.hold(k)
+                m = self._m
+                time_msg(k * ep.ts_ns, m.header.stamp)
+                o = int(origin[0, 0])
+                time_msg(o * ep.ts_ns if o >= 0 else -1, m.origin)
+                m.value = float(value[0, 0])
+                pub["measurement"].publish(m)
+                ep.sent["measurement"] += 1
+                ep.t_meas = time.monotonic()
+            if not (act or meas):
+                break
+        if ep.samples > net.K and net.next_command == net.K:
+            self._publish_clock(ep, net.K)
+            return self._finish(ep)
+        if net.next_command < net.next_measure:
+            ep.waiting_for = f"the command of instant {net.next_command} from the controller ({ep.names['command']})"
+        else:
+            ep.waiting_for = f"the plant's sample of instant {ep.samples} ({ep.names['sensor']})"
+
+    def _on_block(self, msg, topic: str, handle, out: str, encode) -> None:
+        """A lane block on ``topic``: decoded, handed to ``handle(ep, first, block)``, and what it
+        returns (None: nothing to send) published on ``out`` as ``encode(ep, first, result)``."""
+        ep = self._running("lanes")
+        if ep is None:
             return
         try:
-            k = instant_of(msg.header.stamp, ep.ts_ns)
+            first, X, _ = blocks.decode(msg, ep.net.L)
         except ValueError as exc:
-            return self._fail(f"{ep.names['sensor']}: {exc}")
-        held = self._sensor(ep, k, np.array([[msg.value]]))
-        if held is None:
+            return self._fail(f"{ep.names[topic]}: {exc}")
+        result = handle(ep, first, X)
+        if result is None:
             return
-        value, origin = held
-        m = self._m
-        time_msg(k * ep.ts_ns, m.header.stamp)
-        time_msg(int(origin[0, 0]) * ep.ts_ns if origin[0, 0] >= 0 else -1, m.origin)
-        m.value = float(value[0, 0])
-        self.pub["single"]["measurement"].publish(m)
-        ep.sent["measurement"] += 1
+        self.pub["lanes"][out].publish(encode(ep, first, result))
+        ep.sent[out] += 1
 
     @traced
     def on_sensor_block(self, msg) -> None:
-        ep = self.ep
-        if ep is None or ep.protocol != "lanes" or ep.t_wall0 is None:
-            return
-        try:
-            first, Y, _ = blocks.decode(msg, ep.net.L)
-        except ValueError as exc:
-            return self._fail(f"{ep.names['sensor']}: {exc}")
-        held = self._sensor(ep, first, Y)
-        if held is None:
-            return
-        value, origin = held
-        self.pub["lanes"]["measurement"].publish(blocks.encode(first, ep.ts_ns, value, origin))
-        ep.sent["measurement"] += 1
+        self._on_block(msg, "sensor", self._sensor, "measurement",
+                       lambda ep, first, held: blocks.encode(first, ep.ts_ns, *held))
 
     def _command(self, ep: Episode, k0: int, U: np.ndarray):
         if k0 != ep.net.next_actuate or k0 + U.shape[0] != ep.net.next_measure:
             self._fail(f"command stamped instant {k0} ({U.shape[0]} instants): expected exactly one command per "
                        f"measurement, stamped with the measurement's header.stamp (instant {ep.net.next_actuate})")
             return None
-        now = time.monotonic()
-        ep.hop["controller"] = now - ep.t_meas
-        ep.progress = now
-        ep.sent["command"] += 1
+        self._arrived(ep, ep.t_meas, "controller", "command")
         held = ep.net.actuate(k0, U)
         if ep.gh is not None:
             self._feedback(ep.gh, ep)
@@ -447,38 +596,9 @@ class LoopRelayNode(Node):
         return held
 
     @traced
-    def on_command(self, msg) -> None:
-        ep = self.ep
-        if ep is None or ep.protocol != "single" or ep.t_wall0 is None:
-            return
-        try:
-            k = instant_of(msg.header.stamp, ep.ts_ns)
-        except ValueError as exc:
-            return self._fail(f"{ep.names['command']}: {exc}")
-        held = self._command(ep, k, np.array([[msg.value]]))
-        if held is None:
-            return
-        a = self._a
-        time_msg(k * ep.ts_ns, a.header.stamp)
-        a.tick = ep.grid.h
-        a.values = array.array("d", held[0].tobytes())
-        self.pub["single"]["actuation"].publish(a)
-        ep.sent["actuation"] += 1
-
-    @traced
     def on_command_block(self, msg) -> None:
-        ep = self.ep
-        if ep is None or ep.protocol != "lanes" or ep.t_wall0 is None:
-            return
-        try:
-            first, U, _ = blocks.decode(msg, ep.net.L)
-        except ValueError as exc:
-            return self._fail(f"{ep.names['command']}: {exc}")
-        held = self._command(ep, first, U)
-        if held is None:
-            return
-        self.pub["lanes"]["actuation"].publish(blocks.encode(first * ep.grid.m, ep.h_ns, held.T))
-        ep.sent["actuation"] += 1
+        self._on_block(msg, "command", self._command, "actuation",
+                       lambda ep, first, held: blocks.encode(first * ep.grid.m, ep.h_ns, held.T))
 
     def _finish(self, ep: Episode) -> None:
         """After the plant's last sample: the per-path counts on /diagnostics."""

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .channel import COUNT_FIELDS, PathArrays, schedule
+from .channel import COUNT_FIELDS, PathArrays, schedules
 
 
 @dataclass(order=True)
@@ -31,7 +31,7 @@ class Relay:
     """
 
     def __init__(self, path: PathArrays, seeds: np.ndarray, n_packets: int, m: int, h: float, n_ticks: int):
-        self.sched = [schedule(path, int(s), n_packets, m, h, n_ticks) for s in seeds]
+        self.sched = schedules(path, [int(s) for s in seeds], n_packets, m, h, n_ticks)  # every lane at once
         self.exclusive = path.exclusive
         self._heap: list[tuple[int, Packet]] = []
 

@@ -106,7 +106,7 @@ class TopicRelayNode(Node):
         self.depth = self.get_parameter("depth").value
         self.sim = bool(self.get_parameter("use_sim_time").value)
         self._clock_sub = None
-        # the models draw their first batch of fates now (numba's cache loads here, not on a message)
+        # the models draw their first batch of fates now (not on the first message)
         self.slots = [_Slot(s, tp.TopicPath(s), status=self._wait_text(s.input)) for s in self.specs]
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._sim_now = 0

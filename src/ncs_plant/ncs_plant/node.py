@@ -23,7 +23,7 @@ from rclpy.node import Node
 from ncs_core import TimeGrid
 from ncs_core.errors import NCSValueError
 from ncs_ros import blocks, topics
-from ncs_ros.params import Param, Parameters
+from ncs_ros.params import Parameters, node_specs
 from ncs_ros.rosnode import lean_events, log_prepared, qos, recorded_qos, spin_main, traced, wait_matched
 from ncs_ros.stamps import instant_of, period_ns, time_msg
 
@@ -32,25 +32,13 @@ from .presets import PRESETS, preset
 from .simulator import PlantSimulator, max_block
 from .transfer_function import TransferFunction
 
-SPECS = (
-    Param("plant", "P1", "plant preset, or custom (then num, den, delay)", choices=tuple(PRESETS) + ("custom",)),
-    Param("num", [1.0], "custom plant: numerator coefficients, highest power first", -1e12, 1e12),
-    Param("den", [1.0, -1.0], "custom plant: denominator coefficients, highest power first", -1e12, 1e12),
-    Param("delay", 0.0, "custom plant: transport delay [s]", 0.0, 3600.0),
-    Param("Ts", 0.01, "sampling period [s]", 1e-6, 3600.0),
-    Param("h", 0.001, "plant tick [s]; Ts must be a whole number of ticks", 1e-9, 3600.0),
-    Param("horizon", 40.0, "episode length T [s]; a whole number of sampling periods", 1e-6, 1e7),
-    Param("disturbance_size", 0.0, "load disturbance step at the plant input", -1e6, 1e6),
-    Param("disturbance_start", 0.0, "load disturbance start [s]", 0.0, 1e7),
-    Param("divergence_bound", 1e3, "|y| above this at a sampling instant freezes the lane (scored by when)",
-          1e-12, 1e300),
-)
+SPECS = node_specs("plant", {"plant": {"choices": tuple(PRESETS) + ("custom",)}})
 
 
 def transfer_function(v: dict) -> TransferFunction:
     if v["plant"] != "custom":
         return preset(v["plant"])
-    return TransferFunction(v["num"], v["den"], v["delay"], name="custom")
+    return TransferFunction(np.atleast_1d(v["num"]), np.atleast_1d(v["den"]), v["delay"], name="custom")
 
 
 def check_values(v: dict) -> None:
@@ -147,7 +135,9 @@ class PlantNode(Node):
         """The sensor's reading at instant ``k``; a lane that leaves the divergence bound is frozen
         (its episode is scored by when it left)."""
         y = self.sim.sample()
-        bad = self.alive & ((np.abs(y) > self.bound) | ~np.isfinite(y)) & (k < self.grid.n_samples)
+        if k >= self.grid.n_samples or np.abs(y).max() <= self.bound:   # every lane within (NaN is not)
+            return y
+        bad = self.alive & ((np.abs(y) > self.bound) | ~np.isfinite(y))
         if bad.any():
             self.alive &= ~bad
             self.sim.reset_lanes(bad)

@@ -2,17 +2,21 @@
 set by the node's model objects, a bad value refused with the reason (the node keeps running and
 keeps its value).
 
-Each node lists its parameters as :class:`Param` entries; :class:`Parameters` declares them and
-installs the set-parameters callback. A parameter is either *live* (a change during an episode is
+Each node's parameters are built from the loop table (:func:`node_specs`: name, default, range,
+choices and description of :data:`ncs_core.loop_schema.NODES`, declared once there) as
+:class:`Param` entries; :class:`Parameters` declares them and installs the set-parameters callback. A parameter is either *live* (a change during an episode is
 applied at the next sampling instant) or not (a change during an episode is refused with the reason;
 between episodes it is accepted and used from the next episode on). Nothing is silently deferred.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from dataclasses import replace
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+
+from ncs_core import loop_schema as ls
 
 
 @dataclass(frozen=True)
@@ -24,7 +28,7 @@ class Param:
     name, default, description
         As declared (the description is what ``ros2 param describe`` shows).
     lo, hi : float, optional
-        Closed range of a number, or of every element of an array.
+        Range of a number, or of every element of an array (closed unless ``lo_open``).
     choices : tuple of str
         The accepted strings.
     scalar_or_array : bool
@@ -34,6 +38,8 @@ class Param:
         A whole number.
     live : bool
         May change during an episode (applied at the next sampling instant).
+    lo_open : bool
+        ``lo`` itself is refused.
     """
 
     name: str
@@ -45,6 +51,7 @@ class Param:
     scalar_or_array: bool = False
     integer: bool = False
     live: bool = False
+    lo_open: bool = False
 
     def check(self, value) -> str | None:
         """Why ``value`` is refused, or None."""
@@ -72,9 +79,10 @@ class Param:
             return f"{self.name}: expected finite values, got {vals.tolist()}"
         lo = -np.inf if self.lo is None else self.lo
         hi = np.inf if self.hi is None else self.hi
-        if np.any(vals < lo) or np.any(vals > hi):
+        if np.any(vals < lo) or np.any(vals > hi) or (self.lo_open and np.any(vals == lo)):
             shown = vals.tolist() if vals.size > 1 or self.scalar_or_array else vals[0]
-            return f"{self.name}: expected {'values' if vals.size > 1 else 'a value'} in [{lo:g}, {hi:g}], got {shown}"
+            return (f"{self.name}: expected {'values' if vals.size > 1 else 'a value'} in "
+                    f"{'(' if self.lo_open else '['}{lo:g}, {hi:g}], got {shown}")
         return None
 
     def descriptor(self):
@@ -82,6 +90,8 @@ class Param:
         extra = []
         if self.choices:
             extra.append("one of " + ", ".join(self.choices))
+        if self.lo_open:
+            extra.append(f"above {self.lo:g}")
         extra.append("live: applied at the next sampling instant" if self.live else
                      "refused during an episode; applies from the next episode")
         d = ParameterDescriptor(description=self.description, additional_constraints="; ".join(extra),
@@ -94,6 +104,30 @@ class Param:
             elif not self.scalar_or_array:
                 d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
         return d
+
+
+def from_field(f: ls.Field) -> Param:
+    """The ROS 2 parameter of a loop-table field: its default (``f.unset`` when the field's
+    default is None: a ROS parameter always has a value), range, choices and description."""
+    value = f.unset if f.default is None else f.default
+    if f.kind == "reals" and not isinstance(value, list):
+        value = [value]
+    return Param(f.key, list(value) if isinstance(value, list) else value, f.description, lo=f.lo, hi=f.hi,
+                 choices=f.choices, scalar_or_array=f.kind == "reals", integer=f.kind == "integer", live=f.live,
+                 lo_open=f.lo_open)
+
+
+def node_specs(node: str, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> tuple[Param, ...]:
+    """Every parameter node ``node`` declares (:data:`ncs_core.loop_schema.NODES`), in the table's
+    order; ``overrides`` maps a key to :class:`Param` fields to replace, for what the table leaves
+    to the package that owns it (the plant node's ``{"plant": {"choices": PRESETS + ("custom",)}}``)."""
+    overrides = dict(overrides or {})
+    table = ls.NODES[node]
+    unknown = set(overrides) - set(table)
+    if unknown:
+        from ncs_core.errors import NCSValueError
+        raise NCSValueError(f"overrides of node {node}", "keys " + ", ".join(table), sorted(unknown))
+    return tuple(replace(from_field(f), **overrides.get(k, {})) for k, f in table.items() if f.ros)
 
 
 def array_type():

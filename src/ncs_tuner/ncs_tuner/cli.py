@@ -1,4 +1,5 @@
-"""``ncs tune``, ``ncs study`` and ``ncs sweep``: registered into the ``ncs`` command by ncs_engine."""
+"""``ncs tune``, ``ncs study`` and ``ncs sweep``: registered into the ``ncs`` command by the ``ncs.commands``
+entry point ``tuner`` of this package's setup.py."""
 from __future__ import annotations
 
 import argparse
@@ -15,8 +16,9 @@ from ncs_engine.cli_common import add_loop_args, given, loop_from_args, track
 
 from .ga import CROSSOVERS, MUTATION_SCALES, MUTATIONS, RESTART
 from .problem import REEVAL, TuningProblem
-from .tune import (ALGORITHMS, REEVAL_SEEDS, SELECT_SEEDS, algorithm_name, check_budget, make_solver,
+from .tune import (ALGORITHMS, REEVAL_SEEDS, SCIPY, SELECT_SEEDS, algorithm_name, check_budget, make_solver,
                    progress_printer, tune)
+from .strategies import STRATEGIES
 
 #: What a tuning run stopped by a signal keeps, and how to go on.
 TUNE_RESUME = ("every finished generation is in the checkpoint in --out; re-run the same command to resume "
@@ -24,6 +26,9 @@ TUNE_RESUME = ("every finished generation is in the checkpoint in --out; re-run 
 STUDY_RESUME = ("finished runs are kept in --out/runs and interrupted ones in their checkpoints; re-run the same "
                 "command to resume")
 GA_DESTS = ("ga_crossover", "ga_mutation", "ga_mutation_scale", "ga_restart")
+#: Exit status of ``ncs tune`` that ran to the end and found no stabilising controller (as the ROS
+#: tuner node's, which ``ncs launch tune`` reports).
+NOTHING_FOUND = 3
 
 
 def add_ga_args(p) -> None:
@@ -31,8 +36,8 @@ def add_ga_args(p) -> None:
     p.add_argument("--ga-crossover", choices=CROSSOVERS, default=CROSSOVERS[0],
                    help="GA crossover: BLX-0.5 blend (default) or MATLAB's scattered")
     p.add_argument("--ga-mutation", choices=MUTATIONS, default=MUTATIONS[0],
-                   help="GA mutation: Gaussian scaled by the population's spread (default) or by 0.1 of the "
-                        "range, shrinking (MATLAB's mutationgaussian)")
+                   help="GA mutation: Gaussian scaled by the population's spread (default) or MATLAB's "
+                        "mutationgaussian (scale 1 of the range, shrink 1)")
     p.add_argument("--ga-mutation-scale", type=float, default=None, metavar="SCALE",
                    help="GA mutation step: a multiple of the population's spread for 'population' (default "
                         f"{MUTATION_SCALES['population']:g}), a fraction of the range for 'gaussian' (default "
@@ -53,16 +58,25 @@ def add_tune_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--controller", choices=("pid", "fopid"), default="fopid")
     g.add_argument("--algorithm", default="DE/rand/1",
                    help="one of: " + ", ".join(ALGORITHMS) + " (aliases: rand1, local-to-best, best1-jitter, "
-                        "dither-vector, dither-generation, ga, scipy)")
+                        "dither-vector, dither-generation, ga, cma, scipy-rand1bin)")
     g.add_argument("--generations", type=int, default=200)
     g.add_argument("--population", type=int, default=20)
     g.add_argument("--repeats", type=int, default=10, help="episodes averaged per evaluation")
     g.add_argument("--F", type=float, default=0.85)
     g.add_argument("--CR", type=float, default=0.5)
+    g.add_argument("--max-evals", type=int, default=None, metavar="N",
+                   help="budget in evaluations (each of --repeats episodes): the search also ends before a "
+                        "generation that would exceed it (equal budgets across algorithms)")
+    g.add_argument("--unpaired", action="store_true",
+                   help="DE / GA: keep a target's or an elite's earlier value instead of re-evaluating it on "
+                        "each generation's seeds (docs/tuning.md, 'Like with like')")
+    g.add_argument("--cma-sigma0", type=float, default=0.3, metavar="FRACTION",
+                   help="CMA-ES: initial step size, a fraction of each range (default 0.3)")
     add_ga_args(g)
     g.add_argument("--no-crn", action="store_true", help="independent seeds per candidate (no common random numbers)")
     g.add_argument("--bounds", type=float, nargs="+", metavar="LO HI",
-                   help="low/high pairs for Kp Ki Kd [lambda mu] (default: gains 0 100, orders 0 2)")
+                   help="low/high pairs for Kp Ki Kd [lambda mu] (default: gains 0 100, orders 0 2); LO = HI "
+                        "fixes a parameter (e.g. --controller pid --bounds 0 100 0 100 0 0: a PI)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--reeval-seeds", type=int, default=REEVAL_SEEDS,
                    help=f"fresh seeds on which the chosen controller is reported (default {REEVAL_SEEDS})")
@@ -76,13 +90,19 @@ def add_tune_args(p: argparse.ArgumentParser) -> None:
 
 def check_tune_args(a: argparse.Namespace, name: str) -> np.ndarray | None:
     """Refuse options the chosen algorithm would ignore; the bounds as (d, 2) pairs or None."""
-    if name == "GA" and given(a, "F", "CR"):
-        raise NCSUsageError(given(a, "F", "CR")[0], "no DE option with --algorithm GA (it would be ignored)",
+    if name in ("GA", "CMA-ES", "scipy-best1bin") and given(a, "F", "CR"):
+        raise NCSUsageError(given(a, "F", "CR")[0], f"no DE option with --algorithm {name} (it would be ignored)",
                             " ".join(given(a, "F", "CR")))
+    if name != "CMA-ES" and given(a, "cma_sigma0"):
+        raise NCSUsageError("--cma-sigma0", "--algorithm CMA-ES with it (it would be ignored)",
+                            f"--algorithm {a.algorithm}")
+    if name not in STRATEGIES and name != "GA" and given(a, "unpaired"):
+        raise NCSUsageError("--unpaired", "a DE variant or the GA with it (it would be ignored)",
+                            f"--algorithm {a.algorithm}")
     if name != "GA" and given(a, *GA_DESTS):
         raise NCSUsageError(given(a, *GA_DESTS)[0], "--algorithm GA with the GA's options (they would be ignored)",
                             f"--algorithm {a.algorithm}")
-    if name == "scipy" and given(a, "fresh"):
+    if name in SCIPY and given(a, "fresh"):
         raise NCSUsageError("--fresh", "a checkpointed algorithm (the scipy baseline keeps no checkpoint)",
                             "--algorithm scipy")
     if a.bounds is None:
@@ -92,16 +112,28 @@ def check_tune_args(a: argparse.Namespace, name: str) -> np.ndarray | None:
     return np.array(a.bounds).reshape(-1, 2)
 
 
+def solver_options(a: argparse.Namespace, name: str) -> dict:
+    """The chosen algorithm's own options from the command line."""
+    if name == "GA":
+        return {**ga_options(a), "paired": not a.unpaired}
+    if name == "CMA-ES":
+        return {"sigma0": a.cma_sigma0}
+    if name in STRATEGIES:
+        return {"paired": not a.unpaired}
+    return {}
+
+
 def cmd_tune(a: argparse.Namespace) -> int:
     loop = loop_from_args(a)
     name = algorithm_name(a.algorithm)
     bounds = check_tune_args(a, name)
     problem = TuningProblem(loop, a.controller, bounds=bounds, repeats=a.repeats, crn=not a.no_crn, seed=a.seed)
     check_budget(problem, pop_size=a.population, generations=a.generations, reeval_seeds=a.reeval_seeds,
-                 select_seeds=a.select_seeds, seed=a.seed, plot_seeds=min(a.reeval_seeds, 100))
-    if name != "scipy":  # the solver's own settings (population, F, CR, GA operators), checked now
-        make_solver(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR, seed=a.seed,
-                    **(ga_options(a) if name == "GA" else {}))
+                 select_seeds=a.select_seeds, plot_seeds=min(a.reeval_seeds, 100), algorithm=name,
+                 paired=not a.unpaired, max_evals=a.max_evals)
+    if name not in SCIPY:  # the solver's own settings (population, F, CR, GA operators), checked now
+        make_solver(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR,
+                    max_evals=a.max_evals, **solver_options(a, name))
     with OutputLock(a.out, command_line()):
         return _tune(a, loop, name, problem)
 
@@ -111,24 +143,26 @@ def _tune(a: argparse.Namespace, loop, name: str, problem: TuningProblem) -> int
     ck = out / "checkpoint.ckpt"
     if a.fresh and ck.exists():
         ck.unlink()
-    if ck.exists() and name != "scipy":
+    if ck.exists() and name not in SCIPY:
         print(f"resuming from {ck}", file=sys.stderr)
     print(f"tuning {a.controller.upper()} on {loop.plant.name or 'custom'} with {name}: population "
-          f"{a.population}, {a.generations} generations, {a.repeats} episodes per evaluation "
-          f"({'common random numbers' if not a.no_crn else 'independent seeds'})", file=sys.stderr)
+          f"{a.population}, {a.generations} generations"
+          f"{'' if a.max_evals is None else f' within {a.max_evals} evaluations'}, {a.repeats} episodes per "
+          f"evaluation ({'common random numbers' if not a.no_crn else 'independent seeds'})", file=sys.stderr)
     t0 = time.perf_counter()
-    rep = tune(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR, seed=a.seed,
-               callback=progress_printer(every=max(1, a.generations // 20)), checkpoint=None if name == "scipy" else ck,
-               reeval_seeds=a.reeval_seeds, select_seeds=a.select_seeds,
-               **(ga_options(a) if name == "GA" else {}))
+    rep = tune(problem, name, pop_size=a.population, generations=a.generations, F=a.F, CR=a.CR,
+               callback=progress_printer(every=max(1, a.generations // 20)), checkpoint=None if name in SCIPY else ck,
+               reeval_seeds=a.reeval_seeds, select_seeds=a.select_seeds, max_evals=a.max_evals,
+               **solver_options(a, name))
     wall = time.perf_counter() - t0
     mu, lo, hi = rep.J()
-    names = ["Kp", "Ki", "Kd", "lambda", "mu"][: problem.dim]
-    print(f"\nbest {a.controller.upper()}: " + ", ".join(f"{n} = {x:.6g}" for n, x in zip(names, rep.x)))
+    names = list(problem.names)
+    label = "best" if rep.nothing is None else "no stabilising controller; best candidate"
+    print(f"\n{label} {a.controller.upper()}: " + ", ".join(f"{n} = {x:.6g}" for n, x in zip(names, rep.x)))
     print(f"chosen among {rep.select_x.shape[0]} final candidates on {rep.select_J.shape[1]} selection seeds")
     print(f"J re-evaluated on {a.reeval_seeds} fresh seeds: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}]")
     print(f"J in search (lowest noisy value seen, biased low): {rep.result.fun:.4f}")
-    print(f"{rep.result.nfev} evaluations, {rep.result.episodes} episodes, {wall:.1f} s")
+    print(f"{rep.result.nfev} evaluations, {rep.result.episodes} episodes, {wall:.1f} s; {rep.result.message}")
     d = {"loop": loop.to_dict(), "problem": problem.describe(), "wall_s": wall, **rep.to_dict()}
     bad = dump_json(out / "result.json", d)
     from ncs_engine.plot import plot_batches
@@ -141,6 +175,9 @@ def _tune(a: argparse.Namespace, loop, name: str, problem: TuningProblem) -> int
     if bad:
         from ncs_engine.cli import report_non_finite
         report_non_finite(out / "result.json", bad)
+    if rep.nothing is not None:
+        print(f"ncs tune: {rep.message}", file=sys.stderr)
+        return NOTHING_FOUND
     return 0
 
 
@@ -288,7 +325,7 @@ def register(sub) -> None:
     p = sub.add_parser("sweep", help="robustness map: controllers over a grid of network and plant conditions")
     add_sweep_args(p)
     p.set_defaults(func=cmd_sweep)
-    p = sub.add_parser("tune", help="tune a PID/FOPID by GA or DE on the noisy networked cost")
+    p = sub.add_parser("tune", help="tune a PID/FOPID by GA, DE or CMA-ES on the noisy networked cost")
     add_tune_args(p)
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("study", help="reproduce the paper's tuning study (Tables 1-5)")

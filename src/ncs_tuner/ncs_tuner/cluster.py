@@ -43,20 +43,19 @@ def default_jobs() -> int:
 def _worker_init(parent: int) -> None:
     import signal
 
-    import numba
+    from ncs_engine import kernel
     # Ctrl-C reaches the whole process group: the parent stops the workers (_stop_workers), so a
     # worker does not print its own KeyboardInterrupt traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    numba.set_num_threads(1)
+    kernel.set_threads(1)
     from ncs_core.process import die_with_parent
     die_with_parent(parent)  # a killed run leaves no orphaned worker (results are written by the parent)
 
 
 def _single_threaded(fn: Callable, args: tuple) -> Any:
     """Run ``fn(*args)`` with one engine thread (on a Dask worker: its workers are the parallelism)."""
-    import numba
-    if numba.get_num_threads() != 1:
-        numba.set_num_threads(1)
+    from ncs_engine import kernel
+    kernel.set_threads(1)
     return fn(*args)
 
 
@@ -189,7 +188,7 @@ def run_tasks(fn: Callable, tasks: Sequence[tuple], *, jobs: int | None = None, 
         for i in order:
             done(i, fn(*tasks[i]))
         return results
-    # spawn, not fork: numba's threading layer is not fork-safe
+    # spawn, not fork: a forked child would inherit the parent's kernel threads' state (locks held)
     pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_worker_init, initargs=(os.getpid(),))
     try:

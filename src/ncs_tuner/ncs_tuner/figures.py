@@ -67,6 +67,18 @@ def _band(ax, t, Y, label, color=None):
     ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.25, lw=0)
 
 
+def _label(ax, xlabel: str | None, ylabel: str | None, legend: int = 0, title: str | None = None) -> None:
+    """Axis labels, a legend in font size ``legend`` (0: none) and a title, where given."""
+    if xlabel is not None:
+        ax.set_xlabel(xlabel)
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+    if legend:
+        ax.legend(fontsize=legend)
+    if title is not None:
+        ax.set_title(title)
+
+
 def _fig_caption(fig, text):
     fig.text(0.01, 0.005, text, fontsize=7, wrap=True, va="bottom")
     fig.subplots_adjust(bottom=0.16)
@@ -113,6 +125,15 @@ class Figures:
         t = self.tab[table]
         return list((t[row][sub] if sub else t[row])["gains"])
 
+    def _finish(self, fig, key: str, data, filename: str, caption: str, bottom: float | None = None) -> Path:
+        """Caption the figure (``bottom``: the margin left under the axes, if not the caption's),
+        keep its data under ``key`` and save it as ``filename``."""
+        _fig_caption(fig, caption)
+        if bottom is not None:
+            fig.subplots_adjust(bottom=bottom)
+        self.results[key] = data
+        return _save(fig, self.out / filename)
+
     # ---- Fig. 5 -------------------------------------------------------------------------------
     def fig5(self):
         plt = _mpl()
@@ -149,19 +170,15 @@ class Figures:
             rec["loses_stability_at"] = rec["random"]["loses_stability_at"]
             data["loops"][label] = rec
         ax.set_yscale("log")
-        ax.set_xlabel("delay bound b [s] (random: each path U[0, b]; static: b/2 each path)")
-        ax.set_ylabel("median J over seeds")
-        ax2.set_xlabel("upper bound b of the uniform random delay on each path [s]")
-        ax2.set_ylabel("fraction of seeds that diverged")
-        ax.legend(fontsize=6)
-        ax2.legend(fontsize=6)
-        ax.set_title("Fig. 5: random vs static network delay")
-        _fig_caption(fig, f"P1, no loss, TSO buffers, Ts 0.01 s, T 40 s, {self.b.seeds} seeds per point. Gains: "
-                          "Table 1 rows. Random: uniform [0, b] on each path; static: b/2 on each path (the same "
-                          "mean round trip b, the random case reaching 2b). A loop 'loses stability' at the first bound "
-                          "where half the seeds diverge (|y| > 1e3).")
-        self.results["fig5"] = data
-        return _save(fig, self.out / "fig05_delay_bound_sweep.png")
+        _label(ax, "delay bound b [s] (random: each path U[0, b]; static: b/2 each path)", "median J over seeds",
+               legend=6, title="Fig. 5: random vs static network delay")
+        _label(ax2, "upper bound b of the uniform random delay on each path [s]", "fraction of seeds that diverged",
+               legend=6)
+        return self._finish(fig, "fig5", data, "fig05_delay_bound_sweep.png",
+                            f"P1, no loss, TSO buffers, Ts 0.01 s, T 40 s, {self.b.seeds} seeds per point. Gains: "
+                            "Table 1 rows. Random: uniform [0, b] on each path; static: b/2 on each path (the same "
+                            "mean round trip b, the random case reaching 2b). A loop 'loses stability' at the first bound "
+                            "where half the seeds diverge (|y| > 1e3).")
 
     # ---- Fig. 6 -------------------------------------------------------------------------------
     def fig6(self):
@@ -179,15 +196,11 @@ class Figures:
                          "y_median": np.nanmedian(b.y, axis=0)[::10].tolist()}
         ax.axhline(1.0, color="k", lw=0.5, ls="--")
         ax.set_xlim(0, 10)
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel("y")
-        ax.legend(fontsize=7)
-        ax.set_title("Fig. 6: P1, 0-0.05 s delay and 5% drop on both paths")
-        _fig_caption(fig, f"PID of Table 1 (without network); uniform [0, 0.05] s delay and 5 % loss on both paths; "
-                          f"{self.b.seeds} seeds. J with buffer {data['with time-stamp buffer']['J_mean']:.3f}, "
-                          f"without {data['without buffer (out-of-order packets used)']['J_mean']:.3f}.")
-        self.results["fig6"] = data
-        return _save(fig, self.out / "fig06_tso_buffer.png")
+        _label(ax, "time [s]", "y", legend=7, title="Fig. 6: P1, 0-0.05 s delay and 5% drop on both paths")
+        return self._finish(fig, "fig6", data, "fig06_tso_buffer.png",
+                            f"PID of Table 1 (without network); uniform [0, 0.05] s delay and 5 % loss on both paths; "
+                            f"{self.b.seeds} seeds. J with buffer {data['with time-stamp buffer']['J_mean']:.3f}, "
+                            f"without {data['without buffer (out-of-order packets used)']['J_mean']:.3f}.")
 
     # ---- Figs. 7-8 and 12-13 --------------------------------------------------------------------
     def fig7_13(self):
@@ -210,19 +223,14 @@ class Figures:
         labs = list(data)
         data["spike_ratio_pid_over_fopid"] = data[labs[0]]["spike_amplitude"] / data[labs[1]]["spike_amplitude"]
         ay.axhline(1.0, color="k", lw=0.5, ls="--")
-        ay.set_ylabel("y")
-        au.set_ylabel("u (commanded)")
-        au.set_xlabel("time [s]")
-        ay.legend(fontsize=7)
-        au.legend(fontsize=7)
-        ay.set_title("Figs. 7-8 and 12-13: P1 over the network, PID vs FOPID")
-        _fig_caption(fig, f"Unit set-point step at 0 s, unit load disturbance at the plant input at {DIST_AT:g} s; "
-                          "uniform [0, 0.1] s delay and 10 % loss on both paths, TSO buffers; "
-                          f"{self.b.seeds} seeds. Overshoot PID {data[labs[0]]['overshoot']:.2f}, FOPID "
-                          f"{data[labs[1]]['overshoot']:.2f}; spike ratio PID/FOPID "
-                          f"{data['spike_ratio_pid_over_fopid']:.2f}.")
-        self.results["fig7_13"] = data
-        return _save(fig, self.out / "fig07_08_12_13_pid_vs_fopid.png")
+        _label(ay, None, "y", legend=7, title="Figs. 7-8 and 12-13: P1 over the network, PID vs FOPID")
+        _label(au, "time [s]", "u (commanded)", legend=7)
+        return self._finish(fig, "fig7_13", data, "fig07_08_12_13_pid_vs_fopid.png",
+                            f"Unit set-point step at 0 s, unit load disturbance at the plant input at {DIST_AT:g} s; "
+                            "uniform [0, 0.1] s delay and 10 % loss on both paths, TSO buffers; "
+                            f"{self.b.seeds} seeds. Overshoot PID {data[labs[0]]['overshoot']:.2f}, FOPID "
+                            f"{data[labs[1]]['overshoot']:.2f}; spike ratio PID/FOPID "
+                            f"{data['spike_ratio_pid_over_fopid']:.2f}.")
 
     # ---- Figs. 9-11 -----------------------------------------------------------------------------
     def fig9_11(self):
@@ -254,12 +262,11 @@ class Figures:
             ax.set_xlabel("mu")
             ax.set_ylabel("lambda")
             ax.set_title(name)
-        _fig_caption(fig, f"P1 over the paper's network, Kp, Ki, Kd of Table 2 (DE/rand/1 per-vector dither) with "
-                          f"(lambda, mu) on a {self.b.grid}x{self.b.grid} grid; median of {n} seeds per point. "
-                          f"Range of log10 J along lambda {s_lam:.2f}, along mu {s_mu:.2f}.")
-        fig.subplots_adjust(bottom=0.2, wspace=0.35)
-        self.results["fig9_11"] = data
-        return _save(fig, self.out / "fig09_10_11_order_surface.png")
+        fig.subplots_adjust(wspace=0.35)
+        return self._finish(fig, "fig9_11", data, "fig09_10_11_order_surface.png",
+                            f"P1 over the paper's network, Kp, Ki, Kd of Table 2 (DE/rand/1 per-vector dither) with "
+                            f"(lambda, mu) on a {self.b.grid}x{self.b.grid} grid; median of {n} seeds per point. "
+                            f"Range of log10 J along lambda {s_lam:.2f}, along mu {s_mu:.2f}.", bottom=0.2)
 
     # ---- Figs. 14-15 and 16-17 ------------------------------------------------------------------
     def fig14_17(self):
@@ -325,10 +332,9 @@ class Figures:
             axes[0, j].legend(fontsize=6)
         axes[0, 0].set_ylabel("y")
         axes[1, 0].set_ylabel("u")
-        _fig_caption(fig, f"Fig. 18: FOPTD plants of eq. (15)-(16) with the Table 5 PID and FOPID; unit load disturbance at "
-                          f"{DIST_AT:g} s; paper network; {self.b.seeds} seeds.")
-        self.results["fig18"] = data
-        return _save(fig, self.out / "fig18_foptd.png")
+        return self._finish(fig, "fig18", data, "fig18_foptd.png",
+                            f"Fig. 18: FOPTD plants of eq. (15)-(16) with the Table 5 PID and FOPID; unit load "
+                            f"disturbance at {DIST_AT:g} s; paper network; {self.b.seeds} seeds.")
 
 
 def _study_gains(study_dir: Path | None) -> dict | None:
@@ -367,13 +373,18 @@ def claims_report(res: dict, tables: dict, study_claims: list | None) -> list[di
             verdict = ", ".join(f"{c['where']}: {c['verdict']}" for c in cs) or "not measured"
         elif claim.startswith("Stochastic delay degrades"):
             parts, worse = [], []
+            top = max(f5["bounds"]) if f5.get("bounds") else float("nan")
+
+            def lost_at(x):
+                return f"{x:g} s" if x is not None else f"not within the bounds swept (up to {top:g} s)"
             for k, v in f5["loops"].items():
                 r_, s_ = np.array(v["random"]["median_J"]), np.array(v["static"]["median_J"])
                 frac = float(np.mean(r_[1:] > s_[1:])) if r_.size > 1 else float("nan")
                 worse.append(frac)
                 parts.append(f"{k}: random delay worse than a static delay of the same mean round trip at "
                              f"{100 * frac:.0f} % of bounds; loses stability at random bound "
-                             f"{v['random']['loses_stability_at']} s, static {v['static']['loses_stability_at']} s")
+                             f"{lost_at(v['random']['loses_stability_at'])}, static "
+                             f"{lost_at(v['static']['loses_stability_at'])}")
             measured = "; ".join(parts)
             verdict = ("supported" if all(w >= 0.5 for w in worse) else
                        "partly supported" if any(w >= 0.5 for w in worse) else

@@ -27,7 +27,22 @@ SEARCH, REEVAL, LUMPED_CHECK, SELECT = 1, 2, 3, 4
 
 
 def as_bounds(bounds, d: int | None = None) -> np.ndarray:
-    """Validate ``[(lo, hi), ...]``: finite, ``lo < hi``, the right number of parameters."""
+    """Validate bounds: ``[(lo, hi), ...]`` or a :class:`scipy.optimize.Bounds`; finite,
+    ``lo <= hi`` (``lo == hi`` fixes that parameter), the right number of parameters.
+
+    Returns
+    -------
+    array (d, 2)
+        Low and high bound of each parameter.
+    """
+    from scipy.optimize import Bounds
+    if isinstance(bounds, Bounds):
+        lb, ub = np.atleast_1d(np.asarray(bounds.lb, float)), np.atleast_1d(np.asarray(bounds.ub, float))
+        n = d if d is not None else max(lb.size, ub.size)
+        try:
+            bounds = np.column_stack([np.broadcast_to(lb, (n,)), np.broadcast_to(ub, (n,))])
+        except ValueError:
+            raise NCSValueError("bounds", f"a Bounds of {n} parameters", f"lb {lb.size}, ub {ub.size}") from None
     try:
         b = np.asarray(bounds, dtype=float)
     except (TypeError, ValueError):
@@ -38,10 +53,12 @@ def as_bounds(bounds, d: int | None = None) -> np.ndarray:
         raise NCSValueError("bounds", f"{d} (low, high) pairs", f"{b.shape[0]} pairs")
     if not np.all(np.isfinite(b)):
         raise NCSValueError("bounds", "finite numbers", bounds)
-    bad = np.flatnonzero(b[:, 1] <= b[:, 0])
+    bad = np.flatnonzero(b[:, 1] < b[:, 0])
     if bad.size:
         i = int(bad[0])
-        raise NCSValueError(f"bounds of {NAMES[i] if i < 5 else i}", "low < high", tuple(b[i]))
+        raise NCSValueError(f"bounds of {NAMES[i] if i < 5 else i}", "low <= high (low = high fixes it)", tuple(b[i]))
+    if np.all(b[:, 1] == b[:, 0]):
+        raise NCSValueError("bounds", "at least one parameter with low < high (every one is fixed)", b.tolist())
     if np.any(b[:, 0] < 0):
         raise NCSValueError("bounds", "non-negative gains and orders", bounds)
     if b.shape[0] == 5 and np.any(b[3:, 1] > 2.0):
@@ -58,14 +75,16 @@ class TuningProblem:
     loop : LoopSpec
     controller : {"pid", "fopid"}
         PID tunes (Kp, Ki, Kd) with lambda = mu = 1; FOPID tunes all five.
-    bounds : sequence of (low, high), optional
-        Default: gains in [0, 100], orders in [0, 2] (the paper's).
+    bounds : sequence of (low, high) or scipy.optimize.Bounds, optional
+        Default: gains in [0, 100], orders in [0, 2] (the paper's). ``low == high`` fixes a
+        parameter (e.g. ``Kd`` in ``(0, 0)``: a PI tuning).
     repeats : int
         Episodes averaged per evaluation (paper: "evaluated multiple times ... and averaged").
     crn : bool
         Common random numbers within a generation.
     seed : int
-        Root of every episode seed of the run.
+        Root of every episode seed of the run, and by default of the optimiser's generator
+        (:func:`ncs_tuner.tune`): one seed fixes a run.
     """
 
     loop: LoopSpec
@@ -97,6 +116,20 @@ class TuningProblem:
     @property
     def dim(self) -> int:
         return self.bounds.shape[0]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The tuned parameters' names: Kp, Ki, Kd (and lambda, mu for a FOPID)."""
+        return NAMES[: self.dim]
+
+    @property
+    def free(self) -> np.ndarray:
+        """Boolean mask of the parameters that are searched (``lo < hi``); the others are fixed at ``lo``."""
+        return self.bounds[:, 1] > self.bounds[:, 0]
+
+    def named(self, x) -> dict:
+        """``{"Kp": ..., ...}`` of one parameter vector."""
+        return {n: float(v) for n, v in zip(self.names, np.asarray(x, float).ravel())}
 
     def seeds(self, purpose: int, index: int, n: int) -> np.ndarray:
         """``n`` episode seeds for (purpose, index), as non-negative int64."""

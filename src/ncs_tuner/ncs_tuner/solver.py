@@ -22,22 +22,34 @@ from .problem import TuningProblem
 
 @dataclass
 class TuneResult:
-    """Outcome of a search.
+    """Outcome of a search, with the fields of :class:`scipy.optimize.OptimizeResult`.
 
     Attributes
     ----------
     x : array
         Best parameters by the search's own (noisy) values.
     fun : float
-        Their in-search mean J: the lowest noisy value seen, biased low (what the paper reports).
+        Their in-search mean J: the lowest noisy value of the last generation's members, biased
+        low (what the paper reports).
     nfev : int
-        Candidate evaluations (each of ``repeats`` episodes).
+        Candidate evaluations (each of ``repeats`` episodes), re-evaluations of kept members
+        included.
     nit : int
-        Generations completed.
+        Generations completed after the initial one.
     population, fitness : arrays
-        Final population and its in-search values.
+        Final population and its in-search values (NaN for a member never evaluated, such as
+        CMA-ES's distribution mean).
     history : list of dict
         Per generation: ``gen``, ``best``, ``mean``, ``nfev``, ``seconds``.
+    algorithm : str
+    episodes : int
+        Episodes the search ran (``nfev * repeats``).
+    seconds : float
+    success : bool
+        True when the search ran its whole budget; False when a callback stopped it (as
+        scipy's ``differential_evolution``).
+    message : str
+        Why the search ended.
     """
 
     x: np.ndarray
@@ -50,10 +62,41 @@ class TuneResult:
     algorithm: str = ""
     episodes: int = 0
     seconds: float = 0.0
+    success: bool = True
+    message: str = ""
+
+
+CALLBACK_STOP = "callback function requested stop early"
+
+
+def check_flag(name: str, value) -> bool:
+    """``value`` as a bool; anything but True/False is refused."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise v.NCSTypeError(name, "True or False", value)
+    return bool(value)
 
 
 class Solver:
-    """Base class: subclasses implement :meth:`_init_population` and :meth:`_generation`."""
+    """Base class: subclasses implement :meth:`_init_population`, :meth:`_generation` and
+    :meth:`generation_cost`.
+
+    Parameters
+    ----------
+    problem : TuningProblem
+    pop_size, generations : int
+        Members per generation; generations after the initial one.
+    rng : numpy.random.Generator or int or None
+        The optimiser's random generator (or its seed).
+    callback : callable, optional
+        ``callback(solver)`` after every generation; returning True stops the search, which then
+        returns its result with ``success=False`` (scipy's convention).
+    checkpoint : path, optional
+        Written atomically after every generation; an existing one is resumed by :meth:`run`.
+    max_evals : int, optional
+        Budget in evaluations (each of ``repeats`` episodes): the search also ends before a
+        generation that would exceed it, so algorithms with different costs per generation are
+        compared at equal episode budget.
+    """
 
     algorithm = "base"
     min_pop = 2
@@ -61,7 +104,7 @@ class Solver:
     def __init__(self, problem: TuningProblem, pop_size: int = 20, generations: int = 200,
                  rng: np.random.Generator | int | None = 0,
                  callback: Callable[["Solver"], bool | None] | None = None,
-                 checkpoint: str | Path | None = None):
+                 checkpoint: str | Path | None = None, max_evals: int | None = None):
         self.problem = problem
         self.pop_size = v.integer("population", pop_size, lo=1)
         if self.pop_size < self.min_pop:
@@ -73,6 +116,7 @@ class Solver:
         if not isinstance(rng, np.random.Generator):
             raise v.NCSTypeError("rng", "a numpy.random.Generator or an int seed", rng)
         self.rng = rng
+        self.max_evals = None if max_evals is None else v.integer("evaluation budget", max_evals, lo=1)
         self.callback = callback
         self.checkpoint = Path(checkpoint) if checkpoint else None
         self.pop: np.ndarray | None = None
@@ -82,19 +126,36 @@ class Solver:
         self.history: list[dict] = []
         self._t0 = time.perf_counter()
         self._elapsed = 0.0
+        self.first_gen: int | None = None  # this process's first generation (it includes start-up)
+        self.message = ""
+        self.success = True
 
     # -- configuration identity (for checkpoints) --
     def config(self) -> dict:
         return {"algorithm": self.algorithm, "pop_size": self.pop_size, "problem": self.problem.describe(),
-                **self._settings()}
+                **({} if self.max_evals is None else {"max_evals": self.max_evals}), **self._settings()}
 
     def _settings(self) -> dict:
         return {}
 
     # -- stepping --
+    def generation_cost(self) -> int:
+        """Evaluations the next generation will spend (the initial one: ``pop_size``)."""
+        return self.pop_size
+
     @property
     def done(self) -> bool:
-        return self.gen >= self.generations
+        if self.gen >= self.generations or self.message:
+            return True
+        return self.max_evals is not None and self.pop is not None and \
+            self.nfev + self.generation_cost() > self.max_evals
+
+    def remaining_generations(self) -> int:
+        """Generations left in the budget (generations and, if set, ``max_evals``)."""
+        left = self.generations - self.gen
+        if self.max_evals is not None:
+            left = min(left, max(0, self.max_evals - self.nfev) // max(1, self.generation_cost()))
+        return max(0, left)
 
     def step(self) -> str:
         """Advance one generation (the first call evaluates the initial population).
@@ -108,12 +169,15 @@ class Solver:
         else:
             self._generation()
             self.gen += 1
-        i = int(np.argmin(self.fit))
-        self.history.append({"gen": self.gen, "best": float(self.fit[i]), "mean": float(np.mean(self.fit)),
-                             "nfev": self.nfev, "seconds": self.elapsed})
+        fin = np.isfinite(self.fit)
+        self.history.append({"gen": self.gen, "best": float(np.min(self.fit[fin])),
+                             "mean": float(np.mean(self.fit[fin])), "nfev": self.nfev, "seconds": self.elapsed})
+        if self.first_gen is None:
+            self.first_gen = self.gen
         self._save()
         if self.callback is not None and self.callback(self) is True:
-            raise StopIteration("stopped by callback")
+            self.message, self.success = CALLBACK_STOP, False
+            return "finished"
         return "finished" if self.done else "running"
 
     @property
@@ -121,15 +185,24 @@ class Solver:
         return self._elapsed + (time.perf_counter() - self._t0)
 
     def run(self) -> TuneResult:
+        """Resume from the checkpoint if there is one, step to the end, return the result."""
         self._resume()
         while self.step() == "running":
             pass
         return self.result()
 
+    def _end_message(self) -> str:
+        if self.message:
+            return self.message
+        if self.gen >= self.generations:
+            return f"finished {self.gen} generations"
+        return f"evaluation budget reached ({self.nfev} of {self.max_evals} evaluations) after {self.gen} generations"
+
     def result(self) -> TuneResult:
-        i = int(np.argmin(self.fit))
+        i = int(np.nanargmin(self.fit))
         return TuneResult(self.pop[i].copy(), float(self.fit[i]), self.nfev, self.gen, self.pop.copy(),
-                          self.fit.copy(), list(self.history), self.algorithm, self.problem.episodes, self.elapsed)
+                          self.fit.copy(), list(self.history), self.algorithm, self.problem.episodes, self.elapsed,
+                          success=self.success, message=self._end_message())
 
     def _evaluate(self, X: np.ndarray, index: int) -> np.ndarray:
         f, _ = self.problem.evaluate(X, index)
@@ -137,6 +210,7 @@ class Solver:
         return f
 
     def _uniform(self, n: int) -> np.ndarray:
+        """``n`` points uniform over the bounds (a fixed parameter at its value)."""
         lo, hi = self.problem.bounds[:, 0], self.problem.bounds[:, 1]
         return lo + self.rng.random((n, lo.size)) * (hi - lo)
 

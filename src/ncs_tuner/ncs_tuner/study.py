@@ -49,6 +49,10 @@ class Budget:
     ga_mutation: str = MUTATIONS[0]    # are MATLAB's unconstrained defaults
     ga_mutation_scale: float | None = None  # None: the mutation's own default (ga.MUTATION_SCALES)
     ga_restart: float = RESTART        # the GA's restart threshold (0: none)
+    #: The paper's scheme: a DE target (a GA elite) keeps the score it was accepted with, so every
+    #: algorithm spends pop x (1 + generations) evaluations, as in the paper. ``ncs tune`` pairs by
+    #: default (docs/tuning.md, "Like with like": at equal budget pairing costs DE half its generations).
+    paired: bool = False
 
     def ga_options(self) -> dict:
         """The GA's keyword arguments for :func:`ncs_tuner.tune`."""
@@ -127,6 +131,7 @@ def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = 
     rep: TuneReport = tune(problem, run.algorithm, pop_size=budget.pop_size, generations=budget.generations,
                            seed=seed, reeval_seeds=budget.reeval_seeds, select_seeds=budget.select_seeds,
                            **(budget.ga_options() if run.algorithm == "GA" else {}),
+                           **({} if run.algorithm == "scipy" else {"paired": budget.paired}),
                            checkpoint=None if run.algorithm == "scipy" else out / "checkpoints" / f"{run.key}.ckpt",
                            callback=progress_printer(every=max(1, budget.generations // 4)) if verbose else None)
     rec = {"key": run.key, "table": run.table, "algorithm": run.algorithm, "plant": run.plant,
@@ -354,6 +359,7 @@ def check_claims(records: list[dict], budget: Budget) -> list[dict]:
     t5 = _by(records, table="Table 5")
     if t5:
         parts, ok = [], True
+        diverged = [r for r in t5 if r["J_reeval"] >= PENALTY or r.get("diverged_fraction", 0) > 0]
         for r in t5:
             x = r["x"]
             kd, kp, ki = x[2], x[0], x[1]
@@ -365,7 +371,8 @@ def check_claims(records: list[dict], budget: Budget) -> list[dict]:
         out.append({"claim": "For FOPTD plants the optimum is PI / FOPI: derivative action near zero (Table 5)",
                     "where": "Table 5", "measured": "; ".join(parts) +
                     " -- 'near zero' taken as Kd <= 0.1 max(Kp, Ki) or mu <= 0.2",
-                    "verdict": "supported" if ok else "not supported for every row"})
+                    "verdict": (f"inconclusive: {len(diverged)} of {len(t5)} tuned loops diverged (budget too small)"
+                                if diverged else "supported" if ok else "not supported for every row")})
     # 4. fidelity of the FOPID rows: row by row against the paper's number, and like for like
     #    against the paper's own gains re-evaluated on the same fresh seeds
     for table, tol in FIDELITY.items():
@@ -393,7 +400,7 @@ def check_claims(records: list[dict], budget: Budget) -> list[dict]:
                     "where": "Table 1",
                     "measured": f"PID tuned on the lumped {LUMPED_DELAY:.1f} s delay: J = {r['J_reeval']:.3f} there, "
                                 f"{r['J_over_network']:.4g} over the stochastic network",
-                    "verdict": "see issue #5 (Fig. 5) for the delay-bound sweep"})
+                    "verdict": "judged by Fig. 5's delay-bound sweep (`ncs study figures`, claims.md)"})
     return out
 
 

@@ -479,8 +479,9 @@ def sweep(loop: LoopSpec, controllers: Sequence[Controller], axes: Sequence[Axis
             where = ", ".join(Axis(k, ()).label(x) for k, x in cond.items())
             raise NCSValueError(f"grid cell {where}: {exc.name}", exc.expected, exc.got) from None
         s = cell_seeds(cl, seeds, base_seed)
+        # labels are names, not numbers: renaming a controller reuses its cells (relabelled on reading)
         key = hashlib.sha256(_canon({"version": STORE_VERSION, "loop": cl.to_dict(), "params": params.tolist(),
-                                     "labels": labels, "seeds": s.tolist()}).encode()).hexdigest()[:24]
+                                     "seeds": s.tolist()}).encode()).hexdigest()[:24]
         tasks.append((cl, params, labels, s, cond, key))
         keys.append(key)
 
@@ -512,7 +513,9 @@ def _sweep(loop, controllers, axes, tasks, keys, seeds, base_seed, out_p, thresh
                         rec = json.loads(f.read_text())
                     except ValueError:
                         continue
-                    if rec.get("key") == k:
+                    if rec.get("key") == k and len(rec.get("controllers", ())) == len(controllers):
+                        for c, ctrl in zip(rec["controllers"], controllers):
+                            c["label"] = ctrl.label
                         records[i] = rec
     todo = [i for i, r in enumerate(records) if r is None]
     reused = len(tasks) - len(todo)

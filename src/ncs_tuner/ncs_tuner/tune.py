@@ -10,21 +10,29 @@ from typing import Callable
 import numpy as np
 
 from ncs_core import validate as v
-from ncs_engine import mean_ci
+from ncs_engine import mean_ci, simulate
 
+from .cmaes import CMASolver
 from .de import DESolver
 from .ga import CROSSOVERS, MUTATIONS, RESTART, GASolver
-from .problem import SELECT, TuningProblem
-from .solver import Solver, TuneResult
+from .problem import REEVAL, SELECT, TuningProblem
+from .solver import CALLBACK_STOP, Solver, TuneResult
 from .strategies import STRATEGIES
 
-ALGORITHMS = tuple(STRATEGIES) + ("GA", "scipy")
+#: The scipy baselines: ``"scipy"`` is rand1bin with the paper's F and CR (the study's baseline
+#: rows), ``"scipy-best1bin"`` scipy's own defaults.
+SCIPY = ("scipy", "scipy-best1bin")
+ALGORITHMS = tuple(STRATEGIES) + ("GA", "CMA-ES") + SCIPY
 #: Fresh seeds on which a tuned controller is reported, and seeds on which the final candidates
 #: are compared to choose it (docs/tuning.md, "Honest reporting"): 500 report seeds put the
 #: 95 % CI of a P1 row at about +-0.14 % of J (100 gave +-0.3 %, as wide as the margins by which
 #: rows are judged against the paper); the choice compares candidates on common seeds, so 100 do.
 REEVAL_SEEDS = 500
 SELECT_SEEDS = 100
+#: Recorded episodes on which a result is checked for a response that never leaves 0, and what
+#: "never leaves 0" means: ``max |y| <= FLAT_OUTPUT * |setpoint|`` over the horizon.
+FLAT_CHECK_SEEDS = 4
+FLAT_OUTPUT = 1e-6
 
 _ALIASES = {
     "de/rand/1": "DE/rand/1", "rand1": "DE/rand/1",
@@ -33,7 +41,8 @@ _ALIASES = {
     "de/rand/1/dither-vector": "DE/rand/1 with per-vector-dither", "dither-vector": "DE/rand/1 with per-vector-dither",
     "de/rand/1/dither-generation": "DE/rand/1 with per-generation-dither",
     "dither-generation": "DE/rand/1 with per-generation-dither",
-    "ga": "GA", "scipy": "scipy", "scipy-de": "scipy",
+    "ga": "GA", "cma-es": "CMA-ES", "cma": "CMA-ES", "cmaes": "CMA-ES",
+    "scipy": "scipy", "scipy-de": "scipy", "scipy-rand1bin": "scipy", "scipy-best1bin": "scipy-best1bin",
 }
 
 
@@ -41,11 +50,52 @@ def algorithm_name(name: str) -> str:
     """Canonical name of an algorithm (accepts the paper's names and short aliases)."""
     if name in ALGORITHMS:
         return name
-    key = name.lower()
+    key = str(name).lower()
     if key in _ALIASES:
         return _ALIASES[key]
     raise v.NCSValueError("algorithm", "one of " + ", ".join(repr(a) for a in ALGORITHMS) +
                           " (or " + ", ".join(sorted(_ALIASES)) + ")", name)
+
+
+def as_rng(rng=None, seed=None, default: int = 0) -> np.random.Generator:
+    """The optimiser's generator from ``rng`` (a Generator or an int seed; ``seed`` is the same
+    argument under its older name), or from ``default`` (the problem's seed) when both are None."""
+    if seed is not None:
+        if rng is not None:
+            raise v.NCSValueError("rng", "rng or seed, not both (they are one argument)", f"rng={rng!r}, seed={seed!r}")
+        rng = seed
+    if rng is None:
+        rng = default
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, (bool, np.bool_)) or not isinstance(rng, (int, np.integer)):
+        raise v.NCSTypeError("seed", "a numpy.random.Generator or an int seed", rng)
+    return np.random.default_rng(v.integer("seed", rng, lo=0, hi=2**63 - 1))
+
+
+def generation_cost(algorithm: str, pop_size: int, paired: bool = True, elite: int = 2) -> int:
+    """Evaluations of one generation after the initial one (which costs ``pop_size``)."""
+    name = algorithm_name(algorithm)
+    if name in STRATEGIES:
+        return 2 * pop_size if paired else pop_size
+    if name == "GA":
+        return pop_size if paired else pop_size - elite
+    return pop_size
+
+
+def search_evaluations(algorithm: str, pop_size: int, generations: int, paired: bool = True, elite: int = 2,
+                       max_evals: int | None = None) -> int:
+    """Evaluations a search spends: the initial population and ``generations`` more, within ``max_evals``."""
+    cost = generation_cost(algorithm, pop_size, paired, elite)
+    n = pop_size + generations * cost
+    if max_evals is not None and max_evals < n:
+        n = pop_size + max(0, (max_evals - pop_size) // cost) * cost
+    return n
+
+
+def generations_for(algorithm: str, pop_size: int, max_evals: int, paired: bool = True, elite: int = 2) -> int:
+    """Generations after the initial one that fit in ``max_evals`` evaluations."""
+    return max(0, (max_evals - pop_size) // generation_cost(algorithm, pop_size, paired, elite))
 
 
 @dataclass
@@ -64,6 +114,11 @@ class TuneReport:
         Report seeds per candidate.
     select_x, select_J : arrays (m, d), (m, select_seeds)
         Every distinct candidate of the final population and its J on the selection seeds.
+    names : tuple of str
+        The parameters' names (Kp, Ki, Kd[, lambda, mu]).
+    nothing : str or None
+        Why the result is no stabilising controller (all-zero gains, an output that never
+        leaves 0, a J at the divergence penalty), or None.
     """
 
     result: TuneResult
@@ -73,74 +128,134 @@ class TuneReport:
     select_x: np.ndarray | None = None
     select_J: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
-
-    @property
-    def best_index(self) -> int:
-        """Index (into reeval_x) of the chosen controller: 0, the lowest selection J."""
-        return 0
+    names: tuple = ("Kp", "Ki", "Kd", "lambda", "mu")
+    nothing: str | None = None
 
     @property
     def x(self) -> np.ndarray:
-        return self.reeval_x[self.best_index]
+        """The chosen controller: row 0 of ``reeval_x`` (the lowest selection J)."""
+        return self.reeval_x[0]
+
+    @property
+    def fun(self) -> float:
+        """The chosen controller's mean J on the report seeds (unbiased; the search's own noisy
+        minimum is ``result.fun``)."""
+        return float(self.reeval_J[0].mean())
+
+    @property
+    def nfev(self) -> int:
+        """Evaluations of the search (each of ``repeats`` episodes)."""
+        return self.result.nfev
+
+    @property
+    def nit(self) -> int:
+        return self.result.nit
+
+    @property
+    def success(self) -> bool:
+        """The search ran its budget and found a controller that does something."""
+        return bool(self.result.success and self.nothing is None)
+
+    @property
+    def message(self) -> str:
+        if self.nothing is not None:
+            return "no stabilising controller found: " + self.nothing
+        return self.result.message
 
     def J(self, i: int | None = None) -> tuple[float, float, float]:
         """Mean J on the report seeds and its 95% CI of candidate ``i`` (default: the chosen one)."""
-        return mean_ci(self.reeval_J[self.best_index if i is None else i])
+        return mean_ci(self.reeval_J[0 if i is None else i])
 
     def to_dict(self) -> dict:
         mu, lo, hi = self.J()
         r = self.result
         sel = self.select_J.mean(axis=1) if self.select_J is not None else None
-        return {"algorithm": r.algorithm, "x": self.x.tolist(), "J_reeval": mu, "J_reeval_ci": [lo, hi],
+        names = list(self.names[: self.x.size])
+        return {"algorithm": r.algorithm, "x": self.x.tolist(), "params": dict(zip(names, self.x.tolist())),
+                "names": names, "fun": mu, "J_reeval": mu, "J_reeval_ci": [lo, hi],
+                "success": self.success, "message": self.message,
                 "x_search": r.x.tolist(), "J_search": r.fun,
                 "J_select": None if sel is None else float(sel.min()),
                 "select_seeds": 0 if self.select_J is None else int(self.select_J.shape[1]),
                 "candidates": 0 if self.select_x is None else int(self.select_x.shape[0]),
-                "runners_up": [{"x": x.tolist(), "J_reeval": float(j.mean())}
+                "runners_up": [{"x": x.tolist(), "params": dict(zip(names, x.tolist())), "J_reeval": float(j.mean())}
                                for x, j in zip(self.reeval_x, self.reeval_J)],
-                "nfev": r.nfev, "nit": r.nit, "episodes": r.episodes, "seconds": r.seconds,
+                "nfev": r.nfev, "nfev_episodes": r.episodes, "nit": r.nit, "episodes": r.episodes,
+                "seconds": r.seconds, "search_success": r.success, "search_message": r.message,
                 "reeval_seeds": self.n_seeds, "history": r.history, **self.extra}
 
 
-def progress_printer(stream=sys.stderr, every: int = 10) -> Callable[[Solver], None]:
-    """A callback printing generation, best J, evaluations per second and time left."""
-    def cb(s: Solver) -> None:
+def _steady(history: list, first_gen: int | None) -> list:
+    """The history entries from this process's first generation on (that one includes start-up)."""
+    first = history[0]["gen"] if first_gen is None else first_gen
+    return [h for h in history if h["gen"] >= first]
+
+
+def progress_printer(stream=sys.stderr, every: int = 10, window: int = 10) -> Callable[[Solver], None]:
+    """A callback printing generation, best J, evaluations per second and time left.
+
+    The pace (evaluations per second, seconds per generation, hence the time left) is measured
+    over the last ``window`` generations of this process, never over its first generation, which
+    includes the one-off start-up (compiling the kernel, building caches): that is printed apart.
+    """
+    def cb(s) -> None:
         if s.gen % every and not s.done:
             return
-        el = s.elapsed
-        rate = s.nfev / el if el > 0 else float("nan")
-        left = (s.generations - s.gen) * (el / max(s.gen, 1))
-        print(f"  gen {s.gen:4d}/{s.generations}  best J {s.fit.min():10.4f}  {rate:7.0f} evals/s  "
-              f"{left:6.1f} s left", file=stream, flush=True)
+        h = s.history
+        line = f"  gen {s.gen:4d}/{s.generations}  best J {np.nanmin(s.fit):10.4f}"
+        steady = _steady(h, getattr(s, "first_gen", None))
+        if len(steady) >= 2:
+            w = steady[-(window + 1):]
+            dt, dg, de = (w[-1]["seconds"] - w[0]["seconds"], w[-1]["gen"] - w[0]["gen"],
+                          w[-1]["nfev"] - w[0]["nfev"])
+            if dt > 0 and dg > 0:
+                left = s.remaining_generations() * dt / dg
+                line += f"  {de / dt:7.0f} evals/s  {left:6.1f} s left"
+        else:
+            first = steady[0]["seconds"] - (h[len(h) - len(steady) - 1]["seconds"] if len(h) > len(steady) else 0.0)
+            line += f"  start-up {first:.1f} s (this process's first generation, one-off compiling included)"
+        print(line, file=stream, flush=True)
     return cb
 
 
 def make_solver(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int = 20,
-                generations: int = 200, F: float = 0.85, CR: float = 0.5, seed: int = 0,
+                generations: int = 200, F: float = 0.85, CR: float = 0.5, rng=None, seed=None,
                 callback=None, checkpoint: str | Path | None = None, elite: int = 2,
                 crossover_fraction: float = 0.8, ga_crossover: str = CROSSOVERS[0],
                 ga_mutation: str = MUTATIONS[0], ga_mutation_scale: float | None = None,
-                ga_restart: float = RESTART) -> Solver:
+                ga_restart: float = RESTART, paired: bool = True, max_evals: int | None = None,
+                sigma0: float = 0.3) -> Solver:
+    """The solver of ``algorithm`` (a DE variant, ``"GA"`` or ``"CMA-ES"``) on ``problem``.
+
+    ``rng`` (or ``seed``, the same argument): the optimiser's generator or its seed; default
+    the problem's seed. ``paired``: DE's targets / the GA's elites re-evaluated each generation on
+    its seeds. ``max_evals``: a budget in evaluations. ``sigma0``: CMA-ES's initial step.
+    """
     name = algorithm_name(algorithm)
-    common = dict(pop_size=pop_size, generations=generations, rng=np.random.default_rng(seed),
-                  callback=callback, checkpoint=checkpoint)
+    common = dict(pop_size=pop_size, generations=generations, rng=as_rng(rng, seed, problem.seed),
+                  callback=callback, checkpoint=checkpoint, max_evals=max_evals)
     if name == "GA":
         return GASolver(problem, elite=elite, crossover_fraction=crossover_fraction, crossover=ga_crossover,
-                        mutation=ga_mutation, mutation_scale=ga_mutation_scale, restart=ga_restart, **common)
-    if name == "scipy":
-        raise v.NCSValueError("algorithm", "a solver of this package (use scipy_baseline for 'scipy')", name)
-    return DESolver(problem, name, F=F, CR=CR, **common)
+                        mutation=ga_mutation, mutation_scale=ga_mutation_scale, restart=ga_restart, paired=paired,
+                        **common)
+    if name == "CMA-ES":
+        return CMASolver(problem, sigma0=sigma0, **common)
+    if name in SCIPY:
+        raise v.NCSValueError("algorithm", "a solver of this package (use scipy_baseline for the scipy ones)", name)
+    return DESolver(problem, name, F=F, CR=CR, paired=paired, **common)
 
 
 def check_budget(problem: TuningProblem, *, pop_size: int = 20, generations: int = 200,
                  reeval_seeds: int = REEVAL_SEEDS, select_seeds: int = SELECT_SEEDS, runners_up: int = 4,
-                 seed: int = 0, plot_seeds: int = 0) -> dict:
+                 seed=None, plot_seeds: int = 0, algorithm: str = "DE/rand/1", paired: bool = True,
+                 elite: int = 2, max_evals: int | None = None, rng=None) -> dict:
     """Check a tuning run's settings and its whole budget against the stated limits
     (:mod:`ncs_core.limits`) before anything is run; returns the estimate.
 
-    The episodes: ``(generations + 1) * pop_size * repeats`` in the search, up to ``pop_size + 1``
-    candidates on ``select_seeds``, ``runners_up + 1`` on ``reeval_seeds`` (and ``plot_seeds``
-    recorded for a plot); the largest of these batches is held in memory at once.
+    The episodes: the search's evaluations (:func:`search_evaluations`: the initial population
+    and each generation's, re-evaluations of kept members included) times ``repeats``, up to
+    ``pop_size + 2`` candidates on ``select_seeds``, ``runners_up + 1`` on ``reeval_seeds`` (and
+    ``plot_seeds`` recorded for a plot); the largest of these batches is held in memory at once.
     """
     from ncs_engine.engine import check_resources
     if not isinstance(problem, TuningProblem):
@@ -149,33 +264,69 @@ def check_budget(problem: TuningProblem, *, pop_size: int = 20, generations: int
     generations = v.integer("generations", generations, lo=1)
     reeval_seeds = v.integer("reeval seeds", reeval_seeds, lo=2)
     select_seeds = v.integer("selection seeds", select_seeds, lo=2)
-    v.integer("seed", seed, lo=0, hi=2**63 - 1)
+    if max_evals is not None:
+        max_evals = v.integer("evaluation budget", max_evals, lo=pop_size)
+    as_rng(rng, seed, problem.seed)
     R = problem.repeats
-    batches = {"search": pop_size * R, "selection": (pop_size + 1) * select_seeds,
+    cost = generation_cost(algorithm, pop_size, paired, elite)
+    batches = {"search": max(pop_size, cost) * R, "selection": (pop_size + 2) * select_seeds,
                "report": (runners_up + 1) * reeval_seeds}
-    episodes = (generations + 1) * batches["search"] + batches["selection"] + batches["report"] + plot_seeds
+    evals = search_evaluations(algorithm, pop_size, generations, paired, elite, max_evals)
+    episodes = evals * R + batches["selection"] + batches["report"] + plot_seeds + FLAT_CHECK_SEEDS
     what = max(batches, key=batches.get)
     check_resources(problem.loop, batches[what], what=f"tuning's {what} batch")
     check_resources(problem.loop, 1, what="tuning", episodes=episodes)
     if plot_seeds:
         check_resources(problem.loop, plot_seeds, record=True, what="the response plot")
-    return {"episodes": episodes, "batches": batches}
+    return {"episodes": episodes, "evaluations": evals, "batches": batches}
+
+
+def does_nothing(problem: TuningProblem, x: np.ndarray, J_mean: float) -> str | None:
+    """Why ``x`` is no stabilising controller, or None.
+
+    All-zero gains; a mean J at or above the divergence penalty (it diverged on its report seeds);
+    or an output that never leaves 0 (``max |y| <= FLAT_OUTPUT |setpoint|``) on
+    :data:`FLAT_CHECK_SEEDS` recorded episodes.
+    """
+    x = np.asarray(x, float)
+    pen = problem.loop.cost.penalty
+    if np.all(x[:3] == 0.0):
+        return (f"the best candidate {x.tolist()} has all-zero gains (Kp = Ki = Kd = 0: the loop is left open, "
+                f"J {J_mean:.4f}); try more generations, a larger population or other bounds")
+    if J_mean >= pen:
+        return (f"the best candidate {x.tolist()} diverged on its re-evaluation seeds (J {J_mean:.4f} >= the "
+                f"divergence penalty {pen:g}); try more generations, a larger population or other bounds")
+    b = simulate(problem.loop, problem.params(x), problem.seeds(REEVAL, 0, FLAT_CHECK_SEEDS), record=True,
+                 full_metrics=False)
+    if b.y is not None and np.max(np.abs(b.y)) <= FLAT_OUTPUT * max(abs(float(problem.loop.setpoint)), 1e-300):
+        return (f"the best candidate {x.tolist()} leaves the output at 0 for the whole horizon (max |y| "
+                f"{np.max(np.abs(b.y)):.3g}, J {J_mean:.4f}); "
+                f"try more generations, a larger population or other bounds")
+    return None
 
 
 def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int = 20, generations: int = 200,
-         F: float = 0.85, CR: float = 0.5, seed: int = 0, callback=None, checkpoint: str | Path | None = None,
-         reeval_seeds: int = REEVAL_SEEDS, select_seeds: int = SELECT_SEEDS, runners_up: int = 4, **kw) -> TuneReport:
+         F: float = 0.85, CR: float = 0.5, rng=None, seed=None, callback=None,
+         checkpoint: str | Path | None = None, reeval_seeds: int = REEVAL_SEEDS, select_seeds: int = SELECT_SEEDS,
+         runners_up: int = 4, paired: bool = True, max_evals: int | None = None, **kw) -> TuneReport:
     """Tune a controller, choose among the final candidates, report the choice on fresh seeds.
 
     Parameters
     ----------
     problem : TuningProblem
     algorithm : str
-        One of :data:`ALGORITHMS` (the paper's five DE variants, ``"GA"``, or ``"scipy"`` for the
-        ``scipy.optimize.differential_evolution`` baseline).
+        One of :data:`ALGORITHMS`: the paper's five DE variants, ``"GA"``, ``"CMA-ES"`` (the
+        ``cma`` package, :class:`~ncs_tuner.cmaes.CMASolver`), ``"scipy"`` (scipy's
+        ``differential_evolution``, rand1bin with F and CR) or ``"scipy-best1bin"`` (its
+        defaults).
     pop_size, generations, F, CR : paper settings by default (20, 200, 0.85, 0.5).
-    seed : int
-        Seeds the optimiser's generator (episode seeds come from ``problem.seed``).
+    rng : numpy.random.Generator or int, optional
+        The optimiser's generator or its seed (``seed=`` is the same argument under its older
+        name). Default: ``problem.seed``, which also roots every episode seed, so one seed
+        fixes the run.
+    callback : callable, optional
+        Called with the solver after every generation; returning True stops the search, and the
+        report is made from where it stopped (``result.success`` False, scipy's convention).
     checkpoint : path, optional
         Written atomically after every generation; an existing one is resumed.
     reeval_seeds : int
@@ -184,6 +335,19 @@ def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int 
     select_seeds : int
         Seeds (a third set, default :data:`SELECT_SEEDS`) on which every distinct member of the
         final population is evaluated to choose the controller.
+    paired : bool
+        DE's targets and the GA's elites re-evaluated each generation on that generation's seeds
+        (default True; :class:`~ncs_tuner.de.DESolver`).
+    max_evals : int, optional
+        Budget in evaluations (each of ``problem.repeats`` episodes), for comparisons at equal
+        episode budget.
+    **kw
+        The GA's options (:func:`make_solver`) or CMA-ES's ``sigma0``.
+
+    Returns
+    -------
+    TuneReport
+        With scipy's fields ``x``, ``fun``, ``nfev``, ``nit``, ``success``, ``message``.
 
     Notes
     -----
@@ -191,18 +355,23 @@ def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int 
     chosen again after the search: every distinct member of the final population (and the
     search's own best) is run on ``select_seeds`` common seeds and the lowest mean wins. The
     figure reported is that controller's mean J on ``reeval_seeds`` further seeds, used by
-    neither the search nor the choice, so it is not biased low by either.
+    neither the search nor the choice, so it is not biased low by either. A result that does
+    nothing (:func:`does_nothing`) is reported as such (``success`` False, ``nothing``).
     """
-    check_budget(problem, pop_size=pop_size, generations=generations, reeval_seeds=reeval_seeds,
-                 select_seeds=select_seeds, runners_up=runners_up, seed=seed)
-    select_seeds = v.integer("selection seeds", select_seeds, lo=2)
     name = algorithm_name(algorithm)
-    if name == "scipy":
-        res = scipy_baseline(problem, pop_size=pop_size, generations=generations, F=F, CR=CR, seed=seed,
-                             callback=callback)
+    check_budget(problem, pop_size=pop_size, generations=generations, reeval_seeds=reeval_seeds,
+                 select_seeds=select_seeds, runners_up=runners_up, rng=rng, seed=seed, algorithm=name,
+                 paired=paired, elite=kw.get("elite", 2), max_evals=max_evals)
+    select_seeds = v.integer("selection seeds", select_seeds, lo=2)
+    gen = as_rng(rng, seed, problem.seed)
+    if name in SCIPY:
+        if kw:
+            raise v.NCSValueError(next(iter(kw)), "no GA or CMA-ES option with a scipy baseline", name)
+        res = scipy_baseline(problem, strategy="rand1bin" if name == "scipy" else "best1bin", pop_size=pop_size,
+                             generations=generations, F=F, CR=CR, rng=gen, callback=callback, max_evals=max_evals)
     else:
-        res = make_solver(problem, name, pop_size=pop_size, generations=generations, F=F, CR=CR, seed=seed,
-                          callback=callback, checkpoint=checkpoint, **kw).run()
+        res = make_solver(problem, name, pop_size=pop_size, generations=generations, F=F, CR=CR, rng=gen,
+                          callback=callback, checkpoint=checkpoint, paired=paired, max_evals=max_evals, **kw).run()
     C = [res.x]
     for i in np.argsort(res.fitness, kind="stable"):
         if not any(np.allclose(res.population[i], x) for x in C):
@@ -212,39 +381,104 @@ def tune(problem: TuningProblem, algorithm: str = "DE/rand/1", *, pop_size: int 
     order = np.argsort(Jsel.mean(axis=1), kind="stable")
     X = C[order[: runners_up + 1]]
     Jre = problem.reevaluate(X, reeval_seeds)
-    return TuneReport(res, X, Jre, reeval_seeds, C, Jsel)
+    rep = TuneReport(res, X, Jre, reeval_seeds, C, Jsel, names=problem.names)
+    rep.nothing = does_nothing(problem, rep.x, rep.fun)
+    return rep
 
 
-def scipy_baseline(problem: TuningProblem, *, pop_size: int = 20, generations: int = 200, F: float = 0.85,
-                   CR: float = 0.5, seed: int = 0, callback=None) -> TuneResult:
-    """``scipy.optimize.differential_evolution`` (rand1bin, polish off) on the same noisy cost.
+class _ScipyProgress:
+    """What :func:`progress_printer` and a user's callback read of a solver, for the scipy runs."""
 
-    The same budget: a ``pop_size`` initial population drawn like ours, ``generations`` further
-    generations, F and CR as ours, ``repeats`` episodes per evaluation with the same CRN scheme
-    (one set of seeds per call of the vectorised objective, i.e. per generation).
+    def __init__(self, problem, algorithm, pop_size, generations, cost):
+        self.problem, self.algorithm, self.pop_size = problem, algorithm, pop_size
+        self.generations, self.cost = generations, cost
+        self.gen, self.nfev, self.history = 0, 0, []
+        self.first_gen = 1  # the first callback comes after the initial population and generation 1
+        self.fit = np.array([np.nan])
+        self.t0 = time.perf_counter()
+
+    @property
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    @property
+    def done(self) -> bool:
+        return self.gen >= self.generations
+
+    def remaining_generations(self) -> int:
+        return max(0, self.generations - self.gen)
+
+
+def scipy_baseline(problem: TuningProblem, *, strategy: str = "rand1bin", pop_size: int = 20,
+                   generations: int = 200, F: float = 0.85, CR: float = 0.5, rng=None, seed=None,
+                   callback=None, max_evals: int | None = None) -> TuneResult:
+    """``scipy.optimize.differential_evolution`` on the same noisy cost (polish off).
+
+    Parameters
+    ----------
+    strategy : {"rand1bin", "best1bin"}
+        ``"rand1bin"``: the paper's DE in scipy, F and CR as ours, a uniform initial population
+        drawn like ours, deferred updating with the vectorised objective, one set of seeds per
+        generation (common random numbers within it). ``"best1bin"``: scipy used plainly, with
+        its defaults (best1bin, dithered mutation (0.5, 1), recombination 0.7, a Latin hypercube
+        initial population, immediate updating); each candidate is one call, scored on its
+        generation's seeds (``call // pop_size``), so CRN within a generation holds too.
+    pop_size, generations : int
+        ``pop_size`` initial members and ``generations`` further generations (scipy's
+        ``maxiter``), within ``max_evals`` evaluations if given.
+    rng : Generator or int, optional
+        Default: ``problem.seed``.
+    callback : callable, optional
+        Called after every generation with an object carrying ``gen``, ``generations``,
+        ``history``, ``fit``, ``nfev``; returning True stops the search (``success`` False).
+
+    Returns
+    -------
+    TuneResult
+        ``nfev`` counts candidate evaluations (each of ``repeats`` episodes), not calls of the
+        vectorised objective. Fixed parameters (``lo == hi``) are held out of scipy's search.
     """
     from scipy.optimize import differential_evolution
+    from scipy.stats import qmc
 
-    rng = np.random.default_rng(seed)
-    lo, hi = problem.bounds[:, 0], problem.bounds[:, 1]
-    init = lo + rng.random((pop_size, lo.size)) * (hi - lo)
-    calls = {"n": 0, "nfev": 0}
-    history: list = []
-    t0 = time.perf_counter()
+    v.choice("scipy strategy", strategy, ("rand1bin", "best1bin"))
+    gen_rng = as_rng(rng, seed, problem.seed)
+    b, free = problem.bounds, problem.free
+    lo, hi = b[free, 0], b[free, 1]
+    d = int(free.sum())
+    if max_evals is not None:
+        generations = min(generations, generations_for("scipy", pop_size, max_evals))
+    if strategy == "rand1bin":
+        init = lo + gen_rng.random((pop_size, d)) * (hi - lo)
+        opts = dict(strategy="rand1bin", mutation=F, recombination=CR, updating="deferred", vectorized=True)
+    else:
+        init = lo + qmc.LatinHypercube(d, rng=gen_rng).random(pop_size) * (hi - lo)
+        opts = dict(strategy="best1bin", updating="immediate")
+    name = "scipy" if strategy == "rand1bin" else "scipy-best1bin"
+    prog = _ScipyProgress(problem, name, pop_size, generations, pop_size)
 
-    def f(X):  # X: (d, S)
-        J, _ = problem.evaluate(X.T, calls["n"])
-        calls["n"] += 1
-        calls["nfev"] += X.shape[1]
-        return J
+    def full(Z):
+        X = np.repeat(b[None, :, 0], Z.shape[0], axis=0)
+        X[:, free] = Z
+        return X
+
+    def f(Z):  # Z: (d, S) vectorised, or (d,) one candidate
+        Z2 = np.atleast_2d(Z.T) if Z.ndim == 2 else Z[None, :]
+        J, _ = problem.evaluate(full(Z2), prog.nfev // pop_size)
+        prog.nfev += Z2.shape[0]
+        return J if Z.ndim == 2 else float(J[0])
 
     def cb(intermediate_result):
-        history.append({"gen": len(history) + 1, "best": float(intermediate_result.fun), "mean": float("nan"),
-                        "nfev": calls["nfev"], "seconds": time.perf_counter() - t0})
+        prog.gen += 1
+        prog.fit = np.asarray(intermediate_result.population_energies, float)
+        prog.history.append({"gen": prog.gen, "best": float(intermediate_result.fun),
+                             "mean": float(np.mean(prog.fit)), "nfev": prog.nfev, "seconds": prog.elapsed})
+        return bool(callback is not None and callback(prog) is True)
 
-    r = differential_evolution(f, problem.bounds, strategy="rand1bin", maxiter=generations, init=init,
-                               mutation=F, recombination=CR, polish=False, rng=rng, vectorized=True,
-                               updating="deferred", tol=0.0, atol=0.0, callback=cb)
-    return TuneResult(np.asarray(r.x), float(r.fun), int(r.nfev), int(r.nit), np.asarray(r.population),
-                      np.asarray(r.population_energies), history, "scipy", problem.episodes,
-                      time.perf_counter() - t0)
+    r = differential_evolution(f, list(zip(lo, hi)), maxiter=generations, init=init,
+                               polish=False, rng=gen_rng, tol=0.0, atol=0.0, callback=cb, **opts)
+    stopped = "callback" in str(r.message).lower()
+    return TuneResult(full(np.atleast_2d(r.x))[0], float(r.fun), prog.nfev, int(r.nit),
+                      full(np.asarray(r.population)), np.asarray(r.population_energies), prog.history, name,
+                      prog.nfev * problem.repeats, prog.elapsed, success=not stopped,
+                      message=CALLBACK_STOP if stopped else f"finished {int(r.nit)} generations")

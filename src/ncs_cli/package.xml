@@ -1,0 +1,14 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ncs_cli</name>
+  <version>0.1.0</version>
+  <description>The ncs command: top-level parser, error handling and exit codes; subcommands come from the ncs.commands entry points of the installed packages.</description>
+  <maintainer email="maintainers@ncs-testbed.invalid">NCS testbed maintainers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>ncs_core</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
