@@ -174,8 +174,6 @@ ALIASES = {"T": "horizon", "N": "oustaloup_N", "lam": "lambda", "Kp": "kp", "Ki"
 #: test fails if a file not listed here writes one, and if a listed file no longer does (then
 #: remove its entry).
 KNOWN = {
-    "src/ncs_netem/ncs_netem/channel.py": "ChannelSpec.arrival/tso_buffer and NetworkSpec.paper's drop/arrival/"
-                                          "tso_buffer: to take ncs_core.loop_schema.default(...)",
 }
 #: Not the loop's default but a model's own neutral value that happens to equal it.
 NEUTRAL = {("src/ncs_plant/ncs_plant/transfer_function.py", "delay")}

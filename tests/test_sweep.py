@@ -123,6 +123,8 @@ BAD = [
     (["--from", "docs/study", "--rows", "t9_nothing"], "run keys of docs/study"),
     (["--from", "docs/study", "--rows", "t4_de-rand-1"], "tuned for (P2)"),
     (["--scheduler", "tcp://127.0.0.1:1"], "the address of a running Dask scheduler"),
+    (["--threshold", "2"], "--threshold: expected a number in (0, 1)"),
+    (["--seeds", "1"], "--seeds: expected an integer in [2,"),
 ]
 
 
@@ -130,7 +132,7 @@ BAD = [
     "unknown-axis", "no-equals", "range-without-n", "n-not-integer", "n-below-2", "drop-above-1",
     "negative-factor", "repeated-value", "tso-word", "bad-law", "both-and-one-path", "axis-twice",
     "bounds-crossed", "Ts-off-grid", "params-count", "study-without-rows", "unknown-row", "row-of-other-plant",
-    "no-scheduler-there"])
+    "no-scheduler-there", "threshold-option-named", "seeds-option-named"])
 def test_bad_grid_specs_give_one_line_errors(extra, expected, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     argv = ["sweep", "--out", str(tmp_path / "o"), "--seeds", "4", "--jobs", "1"] + extra

@@ -40,15 +40,12 @@ def msg_class(full: str):
 class RecorderNode(Node):
     def __init__(self):
         super().__init__("recorder")
-        from rcl_interfaces.msg import ParameterDescriptor
         from rclpy.callback_groups import ReentrantCallbackGroup
         from rclpy.clock import Clock, ClockType
 
         from ncs_interfaces.srv import CloseRecording, PrepareEpisode
-        self.declare_parameter("out_dir", "out/recordings",
-                               ParameterDescriptor(description="folder of the recordings (<name>.mcap)"))
-        self.declare_parameter("close_timeout", 30.0,
-                               ParameterDescriptor(description="seconds (wall) ~/close waits for announced messages"))
+        from ncs_ros.params import Parameters, node_specs
+        self.prm = Parameters(self, node_specs("recorder"))
         self.writer: EpisodeWriter | None = None
         self.pending = None        # (future, announced, counts_json, deadline) while ~/close waits
         self.subs = []

@@ -20,6 +20,7 @@ import signal
 import socket
 import stat
 import sys
+import time
 from pathlib import Path
 
 from .errors import NCSRuntimeError
@@ -118,12 +119,13 @@ def shm_snapshot(root: Path = SHM) -> set[str]:
         return set()
 
 
-def _in_use(root: Path) -> set[str]:
-    """Names under ``root`` that a live process maps or holds open (from ``/proc``)."""
+def _in_use(root: Path, exclude: frozenset = frozenset()) -> set[str]:
+    """Names under ``root`` that a live process (other than the pids in ``exclude``) maps or holds
+    open (from ``/proc``)."""
     used: set[str] = set()
     prefix = str(root) + "/"
     for pid in os.listdir("/proc"):
-        if not pid.isdigit():
+        if not pid.isdigit() or int(pid) in exclude:
             continue
         try:
             with open(f"/proc/{pid}/maps", "rb") as f:
@@ -161,6 +163,67 @@ def clean_shm(before: set[str], root: Path = SHM) -> list[str]:
             os.unlink(root / name)
             removed.append(name)
         except OSError:  # gone meanwhile, or not ours to remove: left as it is
+            pass
+    return removed
+
+
+def mapped_shm(root: Path = SHM) -> set[str]:
+    """The DDS shared-memory files this process maps now (its own and its peers' segments)."""
+    prefix = str(root) + "/"
+    try:
+        lines = Path("/proc/self/maps").read_text(errors="replace").splitlines()
+    except OSError:
+        return set()
+    names = {ln.split(prefix, 1)[1].split()[0] for ln in lines if prefix in ln}
+    return {n for n in names if n.startswith(SHM_PREFIXES)}
+
+
+def _siblings(variable: str, value: str) -> list[int]:
+    """Pids of the other live processes whose environment has ``variable=value``."""
+    tag = f"{variable}={value}".encode()
+    out = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            if tag in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"):
+                out.append(int(pid))
+        except OSError:
+            pass
+    return out
+
+
+def reap_orphaned_shm(files: set[str], variable: str = "NCS_PARENT_PID", wait: float = 5.0,
+                      root: Path = SHM) -> list[str]:
+    """After a launcher died without cleaning up (SIGKILL): the last of its nodes removes the
+    DDS shared-memory files in ``files`` (what it mapped, :func:`mapped_shm`) that no other live
+    process uses. Fast DDS removes a port file only when the last participant using it closes,
+    and nodes that stop together can each see another still open, leaving the files behind.
+    Nothing happens while the launcher lives (it cleans up itself), or in every node but the
+    one with the highest pid, which waits up to ``wait`` s for its siblings to end."""
+    parent = os.environ.get(variable, "")
+    if not parent.isdigit() or not files:
+        return []
+    try:
+        os.kill(int(parent), 0)
+        return []  # the launcher is alive: it cleans up
+    except ProcessLookupError:
+        pass
+    except OSError:
+        return []
+    sib = _siblings(variable, parent)
+    if any(p > os.getpid() for p in sib):
+        return []
+    t0 = time.monotonic()
+    while _siblings(variable, parent) and time.monotonic() - t0 < wait:
+        time.sleep(0.05)
+    used = _in_use(root, frozenset({os.getpid()}))
+    removed = []
+    for name in sorted((set(files) & shm_snapshot(root)) - used):
+        try:
+            os.unlink(root / name)
+            removed.append(name)
+        except OSError:
             pass
     return removed
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from ncs_core import validate as v
 from ncs_core.errors import NCSConfigError
+from ncs_core.loop_schema import default
 
 from . import delay as dl
 from .rng import STREAM_CA, STREAM_SC, TWO32, draws
@@ -64,8 +65,8 @@ class ChannelSpec:
 
     delay: dl.DelayDistribution = field(default_factory=dl.Constant)
     drop_probability: float = 0.0
-    tso_buffer: bool = True
-    arrival: str = "exclusive"
+    tso_buffer: bool = default("tso_sc")
+    arrival: str = default("arrival")
 
     def __post_init__(self) -> None:
         if not isinstance(self.delay, dl.DelayDistribution):
@@ -96,8 +97,8 @@ class ChannelSpec:
             raise NCSConfigError("channel", "keys delay, drop_probability, tso_buffer, arrival", sorted(unknown))
         delay = d.get("delay", {"kind": "constant", "value": 0.0})
         return cls(delay=dl.from_dict(delay) if isinstance(delay, Mapping) else dl.Constant(delay),
-                   drop_probability=d.get("drop_probability", 0.0), tso_buffer=d.get("tso_buffer", True),
-                   arrival=d.get("arrival", "exclusive"))
+                   drop_probability=d.get("drop_probability", 0.0), tso_buffer=d.get("tso_buffer", default("tso_sc")),
+                   arrival=d.get("arrival", default("arrival")))
 
 
 @dataclass(frozen=True)
@@ -112,8 +113,8 @@ class NetworkSpec:
         return cls()
 
     @classmethod
-    def paper(cls, delay_max: float = 0.1, drop: float = 0.1, tso_buffer: bool = True,
-              arrival: str = "exclusive") -> "NetworkSpec":
+    def paper(cls, delay_max: float = 0.1, drop: float = default("drop_sc"), tso_buffer: bool = default("tso_sc"),
+              arrival: str = default("arrival")) -> "NetworkSpec":
         """The paper's tuning network: uniform [0, delay_max] s and ``drop`` on both paths, TSO buffers."""
         ch = ChannelSpec(dl.Uniform(0.0, delay_max), drop, tso_buffer, arrival)
         return cls(ch, ch)

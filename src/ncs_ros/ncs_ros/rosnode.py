@@ -196,6 +196,8 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
               flush=True)
         code = 1
     finally:
+        from ncs_core.process import mapped_shm, reap_orphaned_shm
+        shm = mapped_shm()
         try:
             if node is not None:
                 node.get_logger().info(f"stopping ({'on a signal' if _STOP.is_set() else 'shutdown'}), exit code {code}")
@@ -203,4 +205,5 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
             rclpy.try_shutdown()
         except (Exception, KeyboardInterrupt) as exc:  # a stop that interrupted rclpy mid-call
             print(f"shutdown: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        reap_orphaned_shm(shm)
     return code

@@ -161,7 +161,7 @@ def _tune(a: argparse.Namespace, loop, name: str, problem: TuningProblem) -> int
     print(f"\n{label} {a.controller.upper()}: " + ", ".join(f"{n} = {x:.6g}" for n, x in zip(names, rep.x)))
     print(f"chosen among {rep.select_x.shape[0]} final candidates on {rep.select_J.shape[1]} selection seeds")
     print(f"J re-evaluated on {a.reeval_seeds} fresh seeds: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}]")
-    print(f"J in search (lowest noisy value seen, biased low): {rep.result.fun:.4f}")
+    print(f"J in search (the final population's best noisy value, biased low): {rep.result.fun:.4f}")
     print(f"{rep.result.nfev} evaluations, {rep.result.episodes} episodes, {wall:.1f} s; {rep.result.message}")
     d = {"loop": loop.to_dict(), "problem": problem.describe(), "wall_s": wall, **rep.to_dict()}
     bad = dump_json(out / "result.json", d)
@@ -292,6 +292,10 @@ def add_sweep_args(p: argparse.ArgumentParser) -> None:
     add_scheduler_arg(g)
 
 
+#: sweep()'s argument names -> the options of ``ncs sweep`` that set them.
+SWEEP_OPTIONS = {"threshold": "--threshold", "seeds": "--seeds", "seed": "--seed", "jobs": "--jobs"}
+
+
 def cmd_sweep(a: argparse.Namespace) -> int:
     from ncs_core.errors import NCSValueError
     from .sweep import Controller, controllers_from, params_label, parse_axis, sweep
@@ -310,8 +314,13 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         if len(a.labels) != len(ctrls):
             raise NCSValueError("--labels", f"one per controller ({len(ctrls)})", f"{len(a.labels)} labels")
         ctrls = [Controller(lab, c.params, c.source, c.plant) for lab, c in zip(a.labels, ctrls)]
-    res = sweep(loop_from_args(a), ctrls, axes, seeds=a.seeds, base_seed=a.seed, out=a.out, threshold=a.threshold,
-                jobs=a.jobs, scheduler=a.scheduler, fresh=a.fresh)
+    try:
+        res = sweep(loop_from_args(a), ctrls, axes, seeds=a.seeds, base_seed=a.seed, out=a.out,
+                    threshold=a.threshold, jobs=a.jobs, scheduler=a.scheduler, fresh=a.fresh)
+    except NCSValueError as exc:  # name the option the user typed, not the function's argument
+        if exc.name in SWEEP_OPTIONS:
+            raise type(exc)(SWEEP_OPTIONS[exc.name], exc.expected, exc.got) from None
+        raise
     st = res.stats
     rate = st["cells_per_s"]
     print(f"{st['cells']} cells ({st['computed']} computed, {st['reused']} reused) in {st['wall_s']:.1f} s"

@@ -45,21 +45,9 @@ class DistributedProblem(TuningProblem):
 
 
 def _specs():
-    from ncs_ros.params import Param
-    return (
-        Param("params_file", "", "the testbed's ROS 2 parameter file (the loop to tune on)"),
-        Param("controller", "fopid", "controller family", choices=("pid", "fopid")),
-        Param("algorithm", "DE/rand/1", "optimiser (ncs tune --help lists them)"),
-        Param("generations", 200, "generations", 1, 10**6, integer=True),
-        Param("population", 20, "members per generation", 2, 10**5, integer=True),
-        Param("repeats", 5, "episodes (seeds) per evaluation", 1, 10**5, integer=True),
-        Param("seed", 0, "run seed", 0, 2**62, integer=True),
-        Param("reeval_seeds", 20, "fresh seeds for the final re-evaluation", 1, 10**6, integer=True),
-        Param("out_dir", "out/ros_tune", "checkpoint and result folder"),
-        Param("block", 0, "sampling periods per message; 0 = as many as the plant's dead time allows",
-              0, 10**6, integer=True),
-        Param("bounds", [0.0], "low/high pairs for Kp Ki Kd [lambda mu]; [0.0] = the defaults", -1e12, 1e12),
-    )
+    """The tuner node's parameters (``ncs_core.loop_schema.NODES["tuner"]``)."""
+    from ncs_ros.params import node_specs
+    return node_specs("tuner")
 
 
 class TunerNode(Node):

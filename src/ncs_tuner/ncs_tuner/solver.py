@@ -195,7 +195,7 @@ class Solver:
         if self.message:
             return self.message
         if self.gen >= self.generations:
-            return f"finished {self.gen} generations"
+            return f"finished {self.gen} generation{'' if self.gen == 1 else 's'}"
         return f"evaluation budget reached ({self.nfev} of {self.max_evals} evaluations) after {self.gen} generations"
 
     def result(self) -> TuneResult:

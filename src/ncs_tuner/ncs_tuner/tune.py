@@ -481,4 +481,4 @@ def scipy_baseline(problem: TuningProblem, *, strategy: str = "rand1bin", pop_si
     return TuneResult(full(np.atleast_2d(r.x))[0], float(r.fun), prog.nfev, int(r.nit),
                       full(np.asarray(r.population)), np.asarray(r.population_energies), prog.history, name,
                       prog.nfev * problem.repeats, prog.elapsed, success=not stopped,
-                      message=CALLBACK_STOP if stopped else f"finished {int(r.nit)} generations")
+                      message=CALLBACK_STOP if stopped else f"finished {int(r.nit)} generation{'' if int(r.nit) == 1 else 's'}")
