@@ -156,9 +156,15 @@ def clean_shm(before: set[str], root: Path = SHM) -> list[str]:
     new = shm_snapshot(root) - set(before)
     if not new:
         return []
-    used = _in_use(root)
+    return _unlink_unused(new, root)
+
+
+def _unlink_unused(names: set[str], root: Path, exclude: frozenset = frozenset()) -> list[str]:
+    """Remove the files ``names`` under ``root`` that no live process (but ``exclude``) maps or
+    holds open; returns the names removed."""
+    used = _in_use(root, exclude)
     removed = []
-    for name in sorted(new - used):
+    for name in sorted(set(names) - used):
         try:
             os.unlink(root / name)
             removed.append(name)
@@ -217,15 +223,7 @@ def reap_orphaned_shm(files: set[str], variable: str = "NCS_PARENT_PID", wait: f
     t0 = time.monotonic()
     while _siblings(variable, parent) and time.monotonic() - t0 < wait:
         time.sleep(0.05)
-    used = _in_use(root, frozenset({os.getpid()}))
-    removed = []
-    for name in sorted((set(files) & shm_snapshot(root)) - used):
-        try:
-            os.unlink(root / name)
-            removed.append(name)
-        except OSError:
-            pass
-    return removed
+    return _unlink_unused(set(files) & shm_snapshot(root), root, frozenset({os.getpid()}))
 
 
 def loopback_ok(address: str = "127.0.0.1", timeout: float = 0.5) -> str | None:
