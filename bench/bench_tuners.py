@@ -12,13 +12,15 @@ Problems: Tables 3 and 4 of the paper (P1 and P2, FOPID, the paper's network) an
 HA (P1, FOPID, delay uniform on [0, 0.2] s and 30 % loss) and HB (e^{-0.5 s} / ((s - 1)(0.5 s + 1)),
 FOPID, the paper's network), each given as ``ncs tune`` loop options.
 
-Printed: per problem a table (median, quartiles, min-max of the re-evaluated J, how many runs ended
-at the divergence penalty, how many chose a controller that does nothing (``ncs_tuner.tune.
+Printed: per problem a table (median, quartiles, min-max of the re-evaluated J, how many runs chose
+a controller that diverged (t_diverged >= 0) on at least one report seed (its J carries the loop's
+penalty, ``LoopSpec.penalty``), how many chose a controller that does nothing (``ncs_tuner.tune.
 does_nothing``: all-zero gains, J at the penalty, an output that never leaves 0), the evaluations
 and generations of a run, median wall time of a run), then Mann-Whitney U tests (two-sided,
 scipy.stats) with the rank-biserial effect size r = 1 - 2U/(n1 n2) for DE/rand/1 against the GA,
 against CMA-ES, and paired against unpaired selection (DE/rand/1, GA); r > 0 means the first
-algorithm tends to the lower (better) J.
+algorithm tends to the lower (better) J. The statistics and the box plots are ``ncs_tuner.compare``'s,
+the ones ``ncs study compare`` uses.
 
 Run:  .venv/bin/python bench/bench_tuners.py [--evals 1220] [--seeds 10] [--repeats 5] [--out FILE]
       .venv/bin/python bench/bench_tuners.py --table FILE [--plot PNG]   (the tables of a saved run again,
@@ -67,57 +69,37 @@ def loop_of(args: list[str]):
     return loop_from_args(p.parse_args(args))
 
 
-def mann_whitney(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Two-sided Mann-Whitney U p-value and the rank-biserial r = 1 - 2U/(n1 n2) (U of ``a``):
-    r > 0 when ``a`` tends to the lower values."""
-    from scipy.stats import mannwhitneyu
-    res = mannwhitneyu(a, b, alternative="two-sided")
-    return float(res.pvalue), float(1.0 - 2.0 * res.statistic / (a.size * b.size))
-
-
 def print_tables(runs: list[dict], problems: list[str], labels: list[str]) -> None:
     """Per problem: the table of every configuration and the rank tests of :data:`COMPARISONS`."""
+    from ncs_tuner.compare import rank_test, summarise
     for pk in problems:
         print(f"\n{pk} ({' '.join(PROBLEMS[pk])}, FOPID)")
-        print("| algorithm | median J | IQR (q25-q75) | min-max | at penalty | does nothing | evals (gens) "
+        print("| algorithm | median J | IQR (q25-q75) | min-max | diverged | does nothing | evals (gens) "
               "| wall/run [s] |")
         print("|---|---|---|---|---|---|---|---|")
         for label in labels:
             cell = [r for r in runs if r["problem"] == pk and r["config"] == label]
-            J = np.array([r["J"] for r in cell])
-            q1, med, q3 = np.percentile(J, [25, 50, 75])
-            print(f"| {label} | {med:.4g} | {q1:.4g}-{q3:.4g} | {J.min():.4g}-{J.max():.4g} | "
+            m = summarise([r["J"] for r in cell])
+            print(f"| {label} | {m.median:.4g} | {m.q25:.4g}-{m.q75:.4g} | {m.min:.4g}-{m.max:.4g} | "
                   f"{sum(r['diverged'] for r in cell)} of {len(cell)} | {sum(r['nothing'] for r in cell)} of "
                   f"{len(cell)} | {cell[0]['nfev']} ({cell[0]['nit']}) | "
                   f"{np.median([r['wall_s'] for r in cell]):.2f} |")
         for x, y in COMPARISONS:
             if x in labels and y in labels:
-                Jx = np.array([r["J"] for r in runs if r["problem"] == pk and r["config"] == x])
-                Jy = np.array([r["J"] for r in runs if r["problem"] == pk and r["config"] == y])
-                p, rb = mann_whitney(Jx, Jy)
-                print(f"  {x} vs {y}: Mann-Whitney U p = {p:.3g}, rank-biserial r = {rb:+.2f} "
-                      f"(medians {np.median(Jx):.4g} vs {np.median(Jy):.4g})")
+                t = rank_test([r["J"] for r in runs if r["problem"] == pk and r["config"] == x],
+                              [r["J"] for r in runs if r["problem"] == pk and r["config"] == y])
+                print(f"  {x} vs {y}: Mann-Whitney U p = {t.p:.3g}, rank-biserial r = {t.r:+.2f} "
+                      f"(medians {t.median_a:.4g} vs {t.median_b:.4g})")
 
 
 def box_plots(runs: list[dict], problems: list[str], labels: list[str], path: str) -> None:
-    """One panel per problem: a box of the re-evaluated J over run seeds per configuration (log y)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from ncs_core.fileio import save_figure
-    fig, axes = plt.subplots(len(problems), 1, figsize=(10, 3.2 * len(problems)), squeeze=False)
-    for ax, pk in zip(axes[:, 0], problems):
-        data = [[r["J"] for r in runs if r["problem"] == pk and r["config"] == lab] for lab in labels]
-        ax.boxplot(data, whis=(0, 100))
-        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=30, ha="right", fontsize=7)
-        ax.set_yscale("log")
-        ax.set_ylabel("J on the report seeds")
-        ax.set_title(f"{pk}: {' '.join(PROBLEMS[pk])}", fontsize=9)
-    fig.tight_layout()
-    try:
-        save_figure(fig, path, dpi=90)
-    finally:
-        plt.close(fig)
+    """One panel per problem: a box of the re-evaluated J over run seeds per configuration (log y,
+    whiskers at the minimum and maximum; :func:`ncs_tuner.compare.box_plot`)."""
+    from ncs_tuner.compare import box_plot
+    def cell(pk, lab, what):
+        return [r[what] for r in runs if r["problem"] == pk and r["config"] == lab]
+    box_plot([(f"{pk}: {' '.join(PROBLEMS[pk])}", {lab: cell(pk, lab, "J") for lab in labels},
+               {lab: cell(pk, lab, "diverged") for lab in labels}) for pk in problems], path)
     print(f"wrote {path}")
 
 
@@ -165,7 +147,7 @@ def main(argv=None) -> int:
         loop = loop_of(PROBLEMS[pk])
         TuningProblem(loop, "fopid", repeats=1).evaluate(np.array([[1.0, 1.0, 0.1, 1.0, 1.0]]), 0)  # start-up, untimed
         report = TuningProblem(loop, "fopid", seed=REPORT_SEED)
-        pen = loop.cost.penalty
+        pen = loop.penalty  # a lane's J is >= it exactly when the lane diverged
         for label, alg, opts in configs:
             for k in range(a.seeds):
                 prob = TuningProblem(loop, "fopid", repeats=a.repeats, seed=k)
@@ -174,10 +156,12 @@ def main(argv=None) -> int:
                 rep = tune(prob, alg, pop_size=pop, generations=a.evals, max_evals=a.evals,
                            select_seeds=a.select_seeds, reeval_seeds=2, runners_up=0, **opts)
                 wall = time.perf_counter() - t0
-                J = float(report.reevaluate(rep.x[None, :], a.reeval_seeds, purpose=REEVAL)[0].mean())
+                Js = report.reevaluate(rep.x[None, :], a.reeval_seeds, purpose=REEVAL)[0]
+                J = float(Js.mean())
                 runs.append({"problem": pk, "config": label, "seed": k, "J": J, "x": rep.x.tolist(),
                              "nfev": rep.nfev, "episodes": rep.result.episodes, "nit": rep.nit, "wall_s": wall,
-                             "diverged": J >= pen, "nothing": does_nothing(report, rep.x, J) is not None})
+                             "diverged": bool(np.any(Js >= pen)), "diverged_fraction": float(np.mean(Js >= pen)),
+                             "nothing": does_nothing(report, rep.x, J) is not None})
             cell = [r for r in runs if r["problem"] == pk and r["config"] == label]
             if a.out:  # after every cell, so an interrupted bench keeps what it measured
                 Path(a.out).write_text(json.dumps({"args": vars(a), "runs": runs}, indent=1))

@@ -87,6 +87,52 @@ def protocol(out: Path) -> dict:
     return res
 
 
+def saturated(out: Path) -> dict:
+    """An actuator limit (umax 1.5, clamp anti-windup) and an overshoot limit: the nodes' J (the
+    controller saturating, the plant clipping) against the engine's, lanes and single-lane."""
+    from ncs_engine import CostSpec, Saturation
+    loop = _loop(2.0).replace(saturation=Saturation(1.5), cost=CostSpec(overshoot_max=0.1))
+    P = np.array([PID, FOPID, [40.0, 30.0, 0.0, 1.0, 1.0], [0.3, 0.2, 0.0, 1.0, 1.0]])
+    seeds = [1, 2, 3, 4]
+    pf = write_params(out / "params.yaml", node_params(loop, P, str(out / "rec")))
+    res: dict = {"engine": _engine(loop, P, seeds), "engine_single": _engine(loop, P[:1], [7]),
+                 "B": loop.cost_bound, "umax": 1.5}
+    b = simulate(loop, P, seeds)
+    res["engine_peak_u"] = b.metric("peak_u").tolist()
+    with EpisodeSession(pf, log_dir=out / "logs", domain=18) as s:
+        d = s.driver
+        d.set_controller(P)
+        rec = d.run_episode(seeds, loop.to_dict(), P, name="lanes")
+        res["lanes"] = _scored(rec)
+        res["lanes"]["peak_u"] = score(rec["path"])["metrics"][:, 10].tolist()
+        d.set_controller(P[:1])
+        res["single"] = _scored(d.run_episode([7], loop.to_dict(), P[:1], name="single"))
+    res.update(_exits(s))
+    return res
+
+
+def plant_clips(out: Path) -> dict:
+    """A controller that does not saturate (its umax 0) against a plant with umax 1.5: the plant
+    clips what it receives, so the output (ITAE) is the engine's with umax 1.5 and no anti-windup
+    (the controller's state then evolves as if unsaturated), while the recorded commands exceed it."""
+    from ncs_engine import Saturation
+    loop = _loop(2.0)
+    P = np.array([PID, FOPID, [0.3, 0.2, 0.0, 1.0, 1.0]])
+    seeds = [1, 2, 3]
+    prm = node_params(loop.replace(saturation=Saturation(1.5, "none")), P, str(out / "rec"))
+    prm["/ncs/controller"]["ros__parameters"]["umax"] = 0.0          # this controller does not saturate
+    pf = write_params(out / "params.yaml", prm)
+    b = simulate(loop.replace(saturation=Saturation(1.5, "none")), P, seeds)
+    res: dict = {"engine_ITAE": b.metric("ITAE").tolist(), "engine_peak_u": b.metric("peak_u").tolist()}
+    with EpisodeSession(pf, log_dir=out / "logs", domain=19) as s:
+        s.driver.set_controller(P)
+        rec = s.driver.run_episode(seeds, loop.to_dict(), P, name="lanes")
+        m = score(rec["path"])["metrics"]
+        res["ITAE"], res["peak_u"] = m[:, 1].tolist(), m[:, 10].tolist()
+    res.update(_exits(s))
+    return res
+
+
 def _set(s, node: str, name: str, value) -> str | None:
     """Set one parameter of ``/ncs/<node>`` through its service: None if accepted, else the reason."""
     from rclpy.parameter import Parameter
@@ -319,7 +365,8 @@ def multihost(out: Path) -> dict:
 
 
 SCENARIOS = {"multihost": multihost, "protocol": protocol, "examples": examples, "cli_external": cli_external, "realtime": realtime,
-             "tune": tune, "tune_diverged": tune_diverged, "fault": fault}
+             "tune": tune, "tune_diverged": tune_diverged, "fault": fault, "saturated": saturated,
+             "plant_clips": plant_clips}
 
 
 def main() -> int:

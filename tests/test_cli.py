@@ -107,3 +107,25 @@ def test_an_entry_point_that_is_not_a_function_is_refused(capsys):
     err = capsys.readouterr().err.strip()
     assert _commands(ap) == [] and "'const' (ncs_cli.cli:GROUP)" in err
     assert err.endswith("left out: ncs_cli.cli:GROUP: expected a function register(subparsers), got str 'ncs.commands'"), err
+
+
+def test_simulate_and_tune_print_the_response_metrics_and_tune_writes_them(tmp_path, capsys):
+    """``ncs simulate`` and ``ncs tune`` print overshoot, settling time and peak |u| beside J;
+    ``ncs tune``'s result.json carries them under "response", from the re-evaluation's episodes
+    (the same J)."""
+    import json
+    loop = ["--horizon", "5", "--umax", "2", "--overshoot-max", "0.5"]
+    assert cli.main(["simulate", "--params", "2.6", "1.3", "0.05", "--seeds", "5", *loop]) == 0
+    out = capsys.readouterr().out
+    assert "peak |u| 2 (max 2)" in out and "overshoot " in out and "settling time " in out, out
+    code = cli.main(["tune", "--controller", "pid", "--generations", "2", "--population", "6", "--repeats", "2",
+                     "--reeval-seeds", "4", "--select-seeds", "2", "--out", str(tmp_path / "t"), *loop])
+    out = capsys.readouterr().out
+    assert code in (0, 3) and "on the 4 re-evaluation seeds" in out, out
+    d = json.loads((tmp_path / "t" / "result.json").read_text())
+    r = d["response"]
+    assert set(r) >= {"overshoot", "settling_time", "not_settled", "peak_u", "peak_u_max", "infeasible",
+                      "cost_bound"}
+    assert r["J_mean"] == d["J_reeval"] and r["peak_u_max"] <= 2.0
+    assert d["loop"]["saturation"] == {"umax": 2.0, "anti_windup": "clamp"}
+    assert d["loop"]["cost"]["overshoot_max"] == 0.5

@@ -7,7 +7,7 @@ import pytest
 from ncs_controller import OustaloupOptions
 from ncs_core import TimeGrid
 from ncs_core.errors import NCSValueError
-from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, as_params, kernel, simulate
+from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec, Saturation, as_params, kernel, simulate
 from ncs_engine.engine import unique_rows
 from ncs_engine.reference import simulate_reference
 from ncs_netem import ChannelSpec, Gamma, NetworkSpec, Trace
@@ -36,6 +36,8 @@ CASES = {
     "P1-diverging": (LoopSpec.paper("P1"), [0.5, 0.1, 0.0]),
     "P2-full-3-states-no-tso-disturbance": (LoopSpec.paper("P2_full").replace(
         network=NetworkSpec.paper(tso_buffer=False), disturbance=Disturbance(0.5, 3.0)), FOPID_P2),
+    # an actuator limit below the first commands, with the clamp (tests/test_saturation.py: more)
+    "P1-fopid-saturated-clamp": (LoopSpec.paper("P1").replace(saturation=Saturation(3.0)), FOPID_P1),
 }
 
 
@@ -47,7 +49,8 @@ def test_kernel_equals_reference_loop(name, what):
     lag- and delay-dominated plants; PID and FOPID, split and direct realisations; TSO and not,
     exclusive and inclusive arrival; load disturbance; the ISCO of the applied signal;
     divergence), with all metrics and traces recorded (the general path) and J alone (the
-    lock-step path where it applies).
+    lock-step path where it applies; never under an actuator limit). The response metrics
+    (overshoot, settling time, peak command) come with all metrics.
 
     Tolerances, and why: packet counts identical (the same integer rules: the kernel's draws and
     buffers are tied to :mod:`ncs_netem.channel` exactly, tests/test_kernel.py); which lanes
@@ -91,11 +94,15 @@ def test_j_alone_equals_j_with_all_metrics(name):
 
 
 def test_diverging_run_is_penalised_early():
-    b = simulate(LoopSpec.paper("P1"), [0.5, 0.1, 0.0], range(3))
+    """J = P (2 - t_div / T), P = loop.penalty (3 B by default): worse the earlier it diverged."""
+    loop = LoopSpec.paper("P1")
+    b = simulate(loop, [0.5, 0.1, 0.0], range(3))
     assert b.diverged.all()
     t = b.metric("t_diverged")
     assert np.all((t > 0) & (t < 40.0))
-    assert np.allclose(b.J, 1e5 * (2 - t / 40.0))
+    assert loop.penalty == 3 * loop.cost_bound
+    assert np.allclose(b.J, loop.penalty * (2 - t / 40.0), rtol=1e-15, atol=0)
+    assert np.all(np.isnan(b.metrics[:, 1:7])) and np.all(np.isnan(b.metrics[:, 8:]))
 
 
 def test_same_seed_same_trajectory_whatever_the_batch():

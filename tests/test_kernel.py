@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from ncs_core import TimeGrid
-from ncs_engine import LoopSpec, kernel, simulate
+from ncs_engine import CostSpec, LoopSpec, kernel, simulate
 from ncs_engine import engine as eng
 from ncs_netem import ChannelSpec, Constant, Gamma, NetworkSpec, Trace, Uniform, path_arrays
 from ncs_netem.channel import packet_arrivals, receiver_events, schedules
@@ -55,6 +55,9 @@ MORE = {
                        [0.5, 0.5, 0.0]),  # D != 0
     "biproper-two-states": (LoopSpec.paper("P1").replace(
         plant=TransferFunction([0.3, 0.5, 1.0], [1.0, 3.0, 2.0], 0.1)), [0.8, 0.6, 0.05]),
+    # R1 on the command: |u| passes control_bound (at 10.7 s) long before |y| passes its bound
+    "P1-command-past-control-bound": (LoopSpec.paper("P1").replace(cost=CostSpec(control_bound=100.0)),
+                                      [0.5, 0.1, 0.0]),
 }
 ALL = {**CASES, **MORE}
 SEEDS = np.array([0, 1, 2, 3, 5, 8, 13, 2**40 + 3, *range(100, 113)])  # 21: a short last group of four
@@ -109,7 +112,7 @@ TAKEN = ["P1-pid-paper-net", "P1-fopid-paper-net", "P2-fopid-paper-net", "P1-inc
 def test_which_loops_the_lockstep_path_takes(name):
     """The comparison above means something only where the lock-step path ran: it takes the
     paper's loops (lambda = 2 included: a bidiagonal controller), and leaves the no-TSO,
-    dense-plant and disturbance ones."""
+    dense-plant, disturbance and actuator-limit ones."""
     loop, x = ALL[name]
     assert takes_lockstep(loop, x) == (name in TAKEN)
 
@@ -210,6 +213,25 @@ def test_controllers_that_weight_their_states(gains):
     assert np.array_equal(a.metrics, b.metrics, equal_nan=True) and np.array_equal(a.counts, b.counts)
     base = eng.run_prepared(loop, p, seeds, [plain], np.zeros(seeds.size, int), full_metrics=False)
     assert np.allclose(b.J, base.J, rtol=1e-9, atol=0)
+
+
+@needs_lockstep
+def test_a_command_past_its_bound_at_the_last_instant():
+    """The lock-step path tests a period's commands with the next period's samples; the last
+    period's after the loop. A bound between the largest earlier |u| and the last one (P1 running
+    away under PI [0.5, 0.1, 0] over 12 s on seed 0: |u| 155.81 before, 156.94 at the last
+    instant, measured) trips there, at (K - 1) Ts, on both paths; a lane of another seed in the
+    same group of four does not trip."""
+    loop = LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, 12.0))
+    x, seeds = [0.5, 0.1, 0.0], [0, 0, 0, 5, 0]
+    u = np.abs(simulate(loop, x, seeds, record=True).u)
+    bound = 0.5 * (u[0, :-1].max() + u[0, -1])
+    assert u[0, -1] > bound > u[0, :-1].max() and u[3].max() < bound  # seed 5: 153.70 at most
+    loop = loop.replace(cost=CostSpec(control_bound=float(bound)))
+    assert takes_lockstep(loop, x)
+    a, b = run(loop, x, seeds, False), run(loop, x, seeds, True)
+    assert np.array_equal(a.metrics, b.metrics, equal_nan=True)
+    assert b.metric("t_diverged").tolist() == [1199 * 0.01] * 3 + [-1.0, 1199 * 0.01]
 
 
 @needs_lockstep

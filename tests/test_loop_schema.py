@@ -39,10 +39,12 @@ def table_loop_dict() -> dict:
     return {"plant": preset(D["plant"]).to_dict(), "network": {"sc": path("sc"), "ca": path("ca")},
             "grid": {"Ts": D["Ts"], "h": D["h"], "T": D["horizon"]}, "setpoint": D["setpoint"],
             "disturbance": {"size": D["disturbance_size"], "start": D["disturbance_start"]},
-            "cost": {k: D[k] for k in ("w1", "w2", "isco_signal", "divergence_bound", "penalty")},
+            "cost": {k: D[k] for k in ("w1", "w2", "isco_signal", "divergence_bound", "control_bound", "penalty",
+                                       "overshoot_max", "settling_max", "settling_band")},
             "controller": {"oustaloup": {"N": D["oustaloup_N"], "wb": D["band"][0], "wh": D["band"][1]},
                            "fractional": D["fractional"], "derivative_filter": D["derivative_filter"],
-                           "method": D["method"]}}
+                           "method": D["method"]},
+            "saturation": {"umax": D["umax"], "anti_windup": D["anti_windup"]}}
 
 
 def test_loopspec_and_its_parts_default_to_the_table():

@@ -192,7 +192,10 @@ def _loops():
                        disturbance=p1.disturbance.__class__(0.5, 0.3))
     trace = p1.replace(network=NetworkSpec.symmetric(ChannelSpec(dl.Trace([0.0, 0.012, np.nan, 0.031, 0.005]), 0.0)))
     tight = p1.replace(cost=p1.cost.__class__(divergence_bound=5.0))
-    return {"p1": p1, "applied": applied, "gamma-disturbance": gamma, "trace-by-value": trace, "tight-bound": tight}
+    from ncs_engine import Saturation
+    saturated = p1.replace(saturation=Saturation(1.5), cost=p1.cost.__class__(overshoot_max=0.1, settling_max=0.8))
+    return {"p1": p1, "applied": applied, "gamma-disturbance": gamma, "trace-by-value": trace, "tight-bound": tight,
+            "saturated-limits": saturated}
 
 
 LOOPS = _loops()
@@ -218,8 +221,9 @@ def lanes(tmp_path_factory) -> Path:
     ("gamma-disturbance", "lanes", 3, [1, 2, 3], [[1.0, 0.4, 0.05], [2.0, 1.0, 0.1], [0.5, 0.2, 0.0]]),
     ("trace-by-value", "single", 1, [8], PID),
     ("tight-bound", "lanes", 5, [0, 1], [PID, [40.0, 30.0, 0.0]]),
+    ("saturated-limits", "lanes", 5, [0, 1, 2], [PID, [40.0, 30.0, 0.0], [0.3, 0.2, 0.0]]),
 ], ids=["single", "lanes-block1", "lanes-block7-last-short", "applied-isco-block21", "gamma-tso-off-disturbance",
-        "trace-single", "one-lane-diverges"])
+        "trace-single", "one-lane-diverges", "umax-and-limits"])
 def test_scored_J_equals_the_engines(tmp_path, loop, protocol, block, seeds, params):
     """J from the recording alone equals ncs_engine.simulate on the same seeds (relative 1e-9),
     with the same packet counts; a lane that diverges gets the engine's penalty."""
@@ -232,8 +236,12 @@ def test_scored_J_equals_the_engines(tmp_path, loop, protocol, block, seeds, par
     assert np.array_equal(sc["counts"], b.counts)
     assert np.allclose(sc["metrics"][:, 1:7], b.metrics[:, 1:7], rtol=1e-9, equal_nan=True)
     assert np.array_equal(sc["metrics"][:, 7], b.metrics[:, 7])
+    assert np.allclose(sc["metrics"][:, 8:], b.metrics[:, 8:], rtol=1e-9, equal_nan=True)  # overshoot, settling, peak |u|
     if loop == "tight-bound":
-        assert sc["metrics"][1, 7] >= 0 and sc["J"][1] > 1e4   # the second lane diverged, penalised
+        assert sc["metrics"][1, 7] >= 0 and sc["J"][1] >= lp.penalty   # the second lane diverged, penalised
+    if loop == "saturated-limits":  # every command within umax; a lane past a limit scores in (B, 2B]
+        assert np.all(sc["metrics"][:, 10] <= 1.5)
+        assert np.any(sc["J"] > lp.cost_bound) and np.all(sc["J"] <= 2 * lp.cost_bound)
     assert sc["episode"]["protocol"] == protocol and sc["episode"]["seeds"] == seeds
 
 

@@ -75,6 +75,32 @@ def test_episode_J_and_counts_equal_the_engine(proto, case, engine):
 
 
 @needs_netns
+def test_saturated_loop_with_an_overshoot_limit_gives_the_engines_J(tmp_path):
+    """umax 1.5 (the controller node saturates with its anti-windup, the plant node clips) and an
+    overshoot limit: the J scored from the recording equals the engine's to 1e-9 relative, lanes
+    and single-lane; every command within umax; a lane past the limit scores in (B, 2B]."""
+    r = run_scenario("saturated", tmp_path)
+    assert all(c == 0 for c in r["exit_codes"].values()), r
+    for case, engine in (("lanes", "engine"), ("single", "engine_single")):
+        assert close(r[case]["J"], r[engine]["J"]), (case, r[case]["J"], r[engine]["J"])
+        assert r[case]["counts"] == r[engine]["counts"]
+    assert close(r["lanes"]["peak_u"], r["engine_peak_u"]) and max(r["lanes"]["peak_u"]) == r["umax"]  # saturated
+    J = np.array(r["engine"]["J"])
+    assert np.any((J > r["B"]) & (J <= 2 * r["B"])), J
+
+
+@needs_netns
+def test_the_plant_clips_a_controller_that_does_not_saturate(tmp_path):
+    """The plant node clips its input to umax: a controller without a limit (its commands up to
+    the recorded peak |u| > umax) drives the plant as the engine's saturated loop without
+    anti-windup does (the same ITAE to 1e-9)."""
+    r = run_scenario("plant_clips", tmp_path)
+    assert all(c == 0 for c in r["exit_codes"].values()), r
+    assert close(r["ITAE"], r["engine_ITAE"]), (r["ITAE"], r["engine_ITAE"])
+    assert max(r["peak_u"]) > 1.5 and max(r["engine_peak_u"]) == 1.5
+
+
+@needs_netns
 @pytest.mark.parametrize("block, n_blocks", [("7", 43), ("auto", 15)], ids=["block7-last-short", "block-auto-21"])
 def test_blocks_of_periods_give_the_same_J_counts_and_fewer_messages(proto, block, n_blocks):
     """300 samples of P1 in blocks of 7 (43 blocks, the last of 6) or 21 (15): the same J and
@@ -196,9 +222,12 @@ def test_launch_tune_runs(tmp_path):
 @needs_netns
 def test_launch_tune_that_finds_no_stabilising_controller_says_so_and_exits_1(tmp_path):
     r = run_scenario("tune_diverged", tmp_path, timeout=600)
+    from ncs_core import TimeGrid
+    from ncs_engine import LoopSpec
+    P = LoopSpec.paper("P1").replace(grid=TimeGrid(0.01, 0.001, 1.0)).penalty  # 3 B of the scenario's loop
     assert r["exit"] == 1, r["lines"]
     assert any(ln.startswith("ncs launch tune: no stabilising controller found: the best candidate")
-               and ">= the divergence penalty 100000" in ln for ln in r["lines"]), r["lines"]
+               and f">= the divergence penalty {P:g}" in ln for ln in r["lines"]), r["lines"]
     assert not any(ln.startswith("tuner: best") for ln in r["lines"]), r["lines"]
     assert r["result_written"]  # the run's record is kept (it resumes, or shows what was tried)
 
@@ -307,6 +336,29 @@ def test_launch_tune_writes_tuner_parameters_the_params_file_accepts(tmp_path, a
     a.block = "many"
     with pytest.raises(SystemExit, match="expected 'auto' or a whole number"):
         tuner_params(a, tmp_path / "p.yaml", tmp_path)
+
+
+def test_launch_tune_gives_the_tuner_the_command_lines_cost(tmp_path):
+    """The cost options (weights, control bound, penalty, limits) reach the tuner node as its
+    ``cost`` parameter (JSON): what it rebuilds is the command line's CostSpec; umax and the
+    anti-windup go to the plant and controller nodes."""
+    import argparse
+    import json
+    from dataclasses import replace
+    from ncs_bringup.cli import register, tuner_params
+    from ncs_bringup.params import node_params
+    from ncs_engine.cli_common import loop_from_args
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers(dest="cmd"))
+    a = ap.parse_args(["launch", "tune", "--w2", "0.5", "--control-bound", "500", "--overshoot-max", "0.1",
+                       "--settling-max", "20", "--umax", "2", "--anti-windup", "none"])
+    loop = loop_from_args(a)
+    d = tuner_params(a, tmp_path / "p.yaml", tmp_path, loop)
+    from ncs_engine import CostSpec
+    assert replace(CostSpec(), **json.loads(d["cost"])) == loop.cost
+    n = node_params(loop, np.array([[1.0, 1.0, 0.0, 1.0, 1.0]]), str(tmp_path))
+    assert n["/ncs/plant"]["ros__parameters"]["umax"] == n["/ncs/controller"]["ros__parameters"]["umax"] == 2.0
+    assert n["/ncs/controller"]["ros__parameters"]["anti_windup"] == "none"
 
 
 def test_repo_params_file_is_the_paper_loop():

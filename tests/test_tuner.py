@@ -421,11 +421,14 @@ def test_one_seed_argument():
 
 @pytest.mark.parametrize("x,J,reason", [
     ([0.0, 0.0, 0.0, 1.0, 1.0], 20.0, "all-zero gains"),
-    ([2.6, 1.3, 0.05, 1.0, 1.0], 1.5e5, "diverged"),
+    ([2.6, 1.3, 0.05, 1.0, 1.0], "1.5 P", "diverged"),
     ([2.6, 1.3, 0.05, 1.0, 1.0], 20.0, None),
 ], ids=["zero-gains", "penalty", "a-controller"])
 def test_a_result_that_does_nothing_is_said_so(x, J, reason):
-    got = does_nothing(small_problem("fopid"), np.array(x), J)
+    prob = small_problem("fopid")
+    if J == "1.5 P":  # a mean J between the loop's penalty P and 2 P: it diverged on every seed
+        J = 1.5 * prob.loop.penalty
+    got = does_nothing(prob, np.array(x), J)
     assert got is None if reason is None else reason in got
 
 

@@ -67,14 +67,16 @@ def _block(text: str) -> int | str:
                          f"got {text!r}") from None
 
 
-def tuner_params(a: argparse.Namespace, pf, out) -> dict:
+def tuner_params(a: argparse.Namespace, pf, out, loop=None) -> dict:
     if a.bounds and (len(a.bounds) % 2 or len(a.bounds) // 2 != (3 if a.controller == "pid" else 5)):
         from ncs_core.errors import NCSUsageError
         raise NCSUsageError("--bounds", f"{3 if a.controller == 'pid' else 5} LO HI pairs for a {a.controller} "
                                         "controller", f"{len(a.bounds)} numbers")
     """The tuner node's parameters for ``ncs launch tune`` (its ``block``: 0 = auto)."""
     block = _block(a.block or ("1" if a.real_time_factor > 0 else "auto"))
-    return {"params_file": str(pf), "controller": a.controller, "algorithm": a.algorithm,
+    import json  # the loop's cost (its divergence bound is the plant node's parameter)
+    cost = {} if loop is None else {k: v for k, v in loop.cost.to_dict().items() if k != "divergence_bound"}
+    return {"params_file": str(pf), "controller": a.controller, "algorithm": a.algorithm, "cost": json.dumps(cost),
             "generations": a.generations, "population": a.population, "repeats": a.repeats, "seed": a.seed0,
             "reeval_seeds": a.reeval_seeds, "out_dir": str(out), "block": 0 if block == "auto" else block,
             **({"bounds": [float(x) for x in a.bounds]} if a.bounds else {})}
@@ -128,7 +130,7 @@ def _cmd_launch(a: argparse.Namespace) -> int:
     if a.mode == "tune":
         import yaml
         d = yaml.safe_load(Path(pf).read_text())
-        d["/ncs/tuner"] = {"ros__parameters": tuner_params(a, pf, out)}
+        d["/ncs/tuner"] = {"ros__parameters": tuner_params(a, pf, out, loop)}
         write_params(pf, d)
         try:
             with Launcher(pf, nodes=tuple(n for n in TESTBED if n not in a.remote) + ("tuner",),
@@ -177,6 +179,8 @@ def _cmd_launch(a: argparse.Namespace) -> int:
         print(f"overruns: {rec['overruns']} of {rec['instants']} instants (per node: {per})")
     ci = f"  95% CI [{lo:.6f}, {hi:.6f}]" if lanes > 1 else ""
     print(f"J from the MCAP recording: {mu:.6f}{ci}   ({rec['path']}; seeds {a.seed0}..{a.seed0 + lanes - 1})")
+    from ncs_engine.cli import format_response, response_summary
+    print(format_response(response_summary(sc["metrics"], sc["loop"])))
     b = simulate(loop, P, seeds)
     rel = float(np.max(np.abs(sc["J"] - b.J) / np.abs(b.J)))
     same = bool(np.array_equal(sc["counts"], b.counts))

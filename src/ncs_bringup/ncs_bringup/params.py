@@ -15,38 +15,31 @@ import yaml
 from ncs_controller import OustaloupOptions
 from ncs_core import TimeGrid
 from ncs_core.errors import NCSConfigError
+from ncs_core.loop_schema import NODES
 from ncs_engine import ControllerOptions, CostSpec, Disturbance, LoopSpec
 from ncs_netem import ChannelSpec, NetworkSpec
 from ncs_netem import delay as dl
 from ncs_plant import PRESETS, TransferFunction, preset
 
-KEYS = {
-    "plant": {"plant", "num", "den", "delay", "Ts", "h", "horizon", "disturbance_size", "disturbance_start",
-              "divergence_bound", "use_sim_time"},
-    "controller": {"kp", "ki", "kd", "lambda", "mu", "oustaloup_N", "band", "fractional", "derivative_filter",
-                   "method", "Ts", "setpoint", "use_sim_time"},
-    "netem": {"delay_sc", "delay_ca", "drop_sc", "drop_ca", "tso_sc", "tso_ca", "arrival", "Ts", "h", "horizon",
-              "real_time_factor", "run_ahead", "wait_timeout", "feedback_every", "use_sim_time"},
-    "recorder": {"out_dir", "close_timeout", "use_sim_time"},
-    "tuner": {"params_file", "controller", "algorithm", "generations", "population", "repeats", "seed",
-              "reeval_seeds", "out_dir", "bounds", "block", "use_sim_time"},
-}
+#: node -> the parameter names its file section may hold (the loop table's NODES).
+KEYS = {node: set(fields) for node, fields in NODES.items()}
 
 
 def node_params(loop: LoopSpec, params: np.ndarray, out_dir: str, ns: str = "/ncs",
                 real_time_factor: float = 0.0) -> dict:
     g, n, c = loop.grid, loop.network, loop.controller
     tf = loop.plant
+    umax = float(loop.saturation.umax or 0.0)  # the parameter's "no limit" is 0
     is_preset = tf.name in PRESETS
     plant = {"plant": tf.name if is_preset else "custom", "num": tf.num.tolist(), "den": tf.den.tolist(),
              "delay": tf.delay, "Ts": g.Ts, "h": g.h, "horizon": g.T,
              "disturbance_size": float(loop.disturbance.size), "disturbance_start": float(loop.disturbance.start),
-             "divergence_bound": float(loop.cost.divergence_bound)}
+             "divergence_bound": float(loop.cost.divergence_bound), "umax": umax}
     P = np.atleast_2d(params)
     ctrl = {"kp": P[:, 0].tolist(), "ki": P[:, 1].tolist(), "kd": P[:, 2].tolist(), "lambda": P[:, 3].tolist(),
             "mu": P[:, 4].tolist(), "oustaloup_N": c.oustaloup.N, "band": [c.oustaloup.wb, c.oustaloup.wh],
             "fractional": c.fractional, "derivative_filter": float(c.derivative_filter or 0.0), "method": c.method,
-            "Ts": g.Ts, "setpoint": float(loop.setpoint)}
+            "Ts": g.Ts, "setpoint": float(loop.setpoint), "umax": umax, "anti_windup": loop.saturation.anti_windup}
     net = {"delay_sc": n.sc.delay.spec(), "delay_ca": n.ca.delay.spec(), "drop_sc": n.sc.drop_probability,
            "drop_ca": n.ca.drop_probability, "tso_sc": bool(n.sc.tso_buffer), "tso_ca": bool(n.ca.tso_buffer),
            "arrival": n.sc.arrival, "Ts": g.Ts, "h": g.h, "horizon": g.T,

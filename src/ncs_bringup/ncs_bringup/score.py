@@ -4,8 +4,10 @@ J follows the engine's rules (:mod:`ncs_engine.cost`, the signals as the referen
 :mod:`ncs_engine.reference` feeds them): ITAE and the other error integrals from the plant's
 output at every tick (``output``), ISCO from the commands (``command``) or, for
 ``isco_signal="applied"``, from the input held at the actuator in every tick (``actuation``), the
-close-out with the sample at the horizon (the last ``sensor`` message, instant ``K``), and a lane
-whose sample left the divergence bound at an instant scored with :func:`ncs_engine.cost.penalised`.
+close-out with the sample at the horizon (the last ``sensor`` message, instant ``K``), the response
+metrics (overshoot, settling time, peak |u|) by the same :class:`~ncs_engine.cost.CostAccumulator`, R1
+(a lane whose sample left the divergence bound, or whose command left the control bound, at an
+instant is diverged there), then :func:`ncs_engine.cost.finalise` (R2, the penalty, the limits).
 The recording is validated first (:func:`ncs_bringup.recording.read_recording`: CRCs, summary,
 announced message counts); a damaged or incomplete one is refused with one line, never scored.
 """
@@ -15,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ncs_engine.cost import METRIC_FIELDS, CostAccumulator, penalised
+from ncs_engine.cost import METRIC_FIELDS, CostAccumulator, finalise
 from ncs_netem import COUNT_FIELDS
 
 from .recording import (LANE_BLOCK, RECORDED, SAMPLE, TICKS, WHOLE, Recording, RecordingError, decode_lane_block,
@@ -161,15 +163,20 @@ def score(path: str | Path) -> dict:
             for j in range(N):                           # tick by tick, as the reference loop
                 acc.add_applied(sig["actuation"][j])
         res = acc.finish(y[:, K], N)
-    bad = (np.abs(y[:, :K]) > loop.cost.divergence_bound) | ~np.isfinite(y[:, :K])
+    u = sig["command"].T                                 # (L, K), after the controller's saturation
+    with np.errstate(invalid="ignore"):                  # R1: !(|y_k| <= Yb) or !(|u_k| <= Ub) at instant k
+        bad = ~(np.abs(y[:, :K]) <= loop.cost.divergence_bound) | ~(np.abs(u) <= loop.cost.control_bound)
     t_div = np.where(bad.any(axis=1), bad.argmax(axis=1) * g.Ts, -1.0)
     metrics = np.full((L, len(METRIC_FIELDS)), np.nan)
-    for c, name in enumerate(METRIC_FIELDS[:-1]):
-        metrics[:, c] = res[name]
-    metrics[:, -1] = t_div
+    i_div = METRIC_FIELDS.index("t_diverged")
+    for c, name in enumerate(METRIC_FIELDS):
+        if c != i_div:
+            metrics[:, c] = res[name]
+    metrics[:, i_div] = t_div
     dead = t_div >= 0
-    metrics[dead, 0] = [penalised(loop.cost, t, g.T) for t in t_div[dead]]
-    metrics[dead, 1:-1] = np.nan
+    metrics[dead] = np.nan
+    metrics[dead, i_div] = t_div[dead]
+    finalise(metrics, loop)                              # J of the diverged (R1), R2, the limits
     return {"loop": loop, "seeds": np.array(ep["seeds"], dtype=np.int64), "metrics": metrics,
             "J": metrics[:, 0], "counts": _counts(rec, announced_counts, L), "topics": dict(rec.counts),
             "episode": ep}

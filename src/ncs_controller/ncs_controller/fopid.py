@@ -33,6 +33,8 @@ from .oustaloup import OustaloupFilter
 GAIN_BOUNDS = (LOOP["kp"].lo, LOOP["kp"].hi)
 ORDER_BOUNDS = (LOOP["lambda"].lo, LOOP["lambda"].hi)
 PARAMETER_NAMES = ("Kp", "Ki", "Kd", "lam", "mu")
+#: The anti-windup modes of :class:`ControllerBank` (the loop table's ``anti_windup``).
+ANTI_WINDUP = tuple(LOOP["anti_windup"].choices)
 
 
 @dataclass(frozen=True)
@@ -374,17 +376,50 @@ class DiscreteController:
                 dd += 0.5 * (r0 * Ts + a2 * 0.5 * Ts * Ts)
         return cls(Ad, Bd, Cd, float(dd), Ts, True)
 
-    def simulator(self, n_lanes: int) -> "ControllerBank":
-        return ControllerBank([self] * n_lanes)
+    def simulator(self, n_lanes: int, umax: float | None = None,
+                  anti_windup: str = default("anti_windup")) -> "ControllerBank":
+        return ControllerBank([self] * n_lanes, umax, anti_windup)
 
 
 class ControllerBank:
-    """Step-by-step controllers over lanes (each lane may have its own gains), as the ROS node runs.
+    """Step-by-step controllers over lanes (each lane may have its own gains), with the actuator's
+    limit and its anti-windup: the one Python definition of both (the reference loop and the ROS
+    controller node run it; the engine's C kernel, ``general.c``, writes the same rules again).
 
-    Lanes are padded to the largest state dimension; padded states stay zero.
+    Each step, for the error ``e[k]`` of every lane::
+
+        v[k] = Cd x[k] + Dd e[k]                            the controller's output
+        u[k] = umax if v > umax, -umax if v < -umax, else v  (SAT; NaN stays NaN)
+        x[k+1] = x[k]                  if anti_windup == "clamp" and u != v and e v > 0
+        x[k+1] = Ad x[k] + Bd e[k]     otherwise
+
+    The anti-windup is conditional integration (Astrom and Hagglund 2006, sec. 3.5): while the
+    command is saturated and the error drives it further into the limit, the integrator stops.
+    Here the whole state of the realised controller is held, which applies to any realisation
+    (the integrator of a PID, the Oustaloup modes of a FOPID) and keeps the command continuous
+    when the error turns back (docs/modelling.md).
+
+    Parameters
+    ----------
+    controllers : sequence of DiscreteController
+        One per lane; lanes are padded to the largest state dimension (padded states stay zero).
+    umax : float or None, optional
+        The actuator's limit, ``> 0``; None (default): no limit, ``u = v`` and the state always
+        advances.
+    anti_windup : {"clamp", "none"}, optional
+        ``"clamp"`` (default): hold the state as above; ``"none"``: the state always advances
+        (the integrator winds up under saturation).
+
+    References
+    ----------
+    K. J. Astrom and T. Hagglund, *Advanced PID Control*, ISA, 2006, sec. 3.5 (integrator
+    windup; conditional integration).
     """
 
-    def __init__(self, controllers: Sequence[DiscreteController]):
+    def __init__(self, controllers: Sequence[DiscreteController], umax: float | None = None,
+                 anti_windup: str = default("anti_windup")):
+        self.umax = None if umax is None else v.real("umax", umax, lo=0.0, lo_open=True)
+        self.anti_windup = v.choice("anti_windup", anti_windup, ANTI_WINDUP)
         self.ctrls = list(controllers)
         L = len(self.ctrls)
         n = max((c.n for c in self.ctrls), default=0)
@@ -401,11 +436,22 @@ class ControllerBank:
         self.x = np.zeros((L, n))
 
     def step(self, e: np.ndarray) -> np.ndarray:
-        """Return ``u[k]`` for error ``e[k]`` (one per lane) and advance the states."""
+        """Return the command ``u[k]`` (after SAT) for error ``e[k]`` (one per lane) and advance the
+        states (held where the anti-windup says so)."""
         e = np.asarray(e, dtype=float)
-        u = np.einsum("li,li->l", self.Cd, self.x) + self.Dd * e
+        v_out = np.einsum("li,li->l", self.Cd, self.x) + self.Dd * e
         if self.all_modal:
-            self.x = self.ad * self.x + self.Bd * e[:, None]
+            x_next = self.ad * self.x + self.Bd * e[:, None]
         else:
-            self.x = np.einsum("lij,lj->li", self.Ad, self.x) + self.Bd * e[:, None]
+            x_next = np.einsum("lij,lj->li", self.Ad, self.x) + self.Bd * e[:, None]
+        if self.umax is None:
+            self.x = x_next
+            return v_out
+        umax = self.umax
+        u = np.where(v_out > umax, umax, np.where(v_out < -umax, -umax, v_out))
+        if self.anti_windup == "clamp":
+            with np.errstate(invalid="ignore"):
+                hold = (u != v_out) & (e * v_out > 0.0)
+            x_next = np.where(hold[:, None], self.x, x_next)
+        self.x = x_next
         return u

@@ -10,8 +10,10 @@ commands as one ``/ncs/lanes/command``. The hold of the measurement (TSO buffer,
 
 Parameters (declared with ranges, validated on set by the model objects): ``kp``, ``ki``, ``kd``,
 ``lambda``, ``mu`` (a number for every lane or one per lane), ``oustaloup_N``, ``band``,
-``fractional``, ``derivative_filter``, ``method``, ``Ts``: refused during an episode, used from the
-next; ``setpoint``: live (applied at the next sampling instant).
+``fractional``, ``derivative_filter``, ``method``, ``Ts``, ``umax`` (the actuator's limit: every
+command is clipped to ``[-umax, umax]``; 0: no limit), ``anti_windup`` (``clamp`` or ``none``, as
+:class:`~ncs_controller.fopid.ControllerBank`): refused during an episode, used from the next;
+``setpoint``: live (applied at the next sampling instant).
 """
 from __future__ import annotations
 
@@ -36,7 +38,8 @@ def build_bank(v: dict, lanes: int) -> ControllerBank:
     opts = OustaloupOptions(int(v["oustaloup_N"]), wb, wh)
     wf = v["derivative_filter"] or None
     return ControllerBank([FOPID.from_vector(row, oustaloup=opts, fractional=v["fractional"], derivative_filter=wf)
-                           .discretise(v["Ts"], v["method"]) for row in P])
+                           .discretise(v["Ts"], v["method"]) for row in P],
+                          umax=float(v["umax"]) or None, anti_windup=v["anti_windup"])  # umax 0: no limit
 
 
 def check_values(v: dict) -> None:

@@ -52,7 +52,7 @@ class Field:
     unit : str
         ``"s"``, ``"rad/s"`` or ``""``.
     lo, hi : float, optional
-        Range of a number (of every number of a list); ``lo_open`` excludes ``lo``.
+        Range of a number (of every number of a list); ``lo_open`` excludes ``lo``, ``hi_open`` ``hi``.
     choices : tuple of str
         For ``choice``.
     unset : object
@@ -73,6 +73,7 @@ class Field:
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False
+    hi_open: bool = False
     choices: tuple = ()
     unset: Any = None
     live: bool = False
@@ -93,7 +94,7 @@ class Field:
     def _range(self) -> str:
         lo = "-inf" if self.lo is None else format(self.lo, "g")
         hi = "inf" if self.hi is None else format(self.hi, "g")
-        return f"{'(' if self.lo_open else '['}{lo}, {hi}]"
+        return f"{'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}"
 
     def expected(self) -> str:
         """What the field accepts, as an error message says it (``a real number in (0, inf]``)."""
@@ -107,7 +108,7 @@ class Field:
 
     def in_range(self, x: float) -> bool:
         return math.isfinite(x) and (self.lo is None or x > self.lo or (x == self.lo and not self.lo_open)) \
-            and (self.hi is None or x <= self.hi)
+            and (self.hi is None or x < self.hi or (x == self.hi and not self.hi_open))
 
     def _number(self, where: str, x: Any) -> float:
         if isinstance(x, bool) or not isinstance(x, (int, float)):
@@ -115,7 +116,8 @@ class Field:
         v = float(x)
         if not self.in_range(v):
             raise NCSValueError(where, self.expected() if self.kind == "real" else
-                                Field(self.key, "real", lo=self.lo, hi=self.hi, lo_open=self.lo_open).expected(), x)
+                                Field(self.key, "real", lo=self.lo, hi=self.hi, lo_open=self.lo_open,
+                                      hi_open=self.hi_open).expected(), x)
         return v
 
     def check(self, where: str, x: Any) -> Any:
@@ -203,7 +205,21 @@ LOOP: dict[str, Field] = {f.key: f for f in (
           choices=("commanded", "applied")),
     _pos("divergence_bound", 1e3, "|y| beyond which an episode has diverged (it stops and is scored by when)",
          unit=""),
-    _pos("penalty", 1e5, "scale of a diverged episode's J, penalty * (2 - t_div / T)", unit=""),
+    _pos("control_bound", 1e4, "|u| beyond which an episode has diverged (a command past it stops the episode, "
+         "scored by when)", unit=""),
+    Field("penalty", "real", None, "scale P of a diverged episode's J = P (2 - t_div / T); must exceed 2 B, B the "
+          "cost bound (docs/modelling.md) (not given or 0: 3 B)", lo=0.0, unset=0.0),
+    Field("overshoot_max", "real", None, "limit on the overshoot, a fraction of |setpoint| (not given: none); a "
+          "response past it scores J in (B, 2B)", lo=0.0),
+    Field("settling_max", "real", None, "limit on the settling time (not given: none); a response past it scores J "
+          "in (B, 2B)", "s", lo=0.0, lo_open=True),
+    _pos("settling_band", 0.02, "settling band, a fraction of |setpoint|: settled once |y - r| stays within it",
+         unit="", hi=1.0, hi_open=True),
+    # actuator saturation
+    Field("umax", "real", None, "actuator limit: the controller's command is clipped to [-umax, umax] (not given or "
+          "0: no limit)", lo=0.0, unset=0.0),
+    Field("anti_windup", "choice", "clamp", "anti-windup under saturation: clamp (hold the controller's state while "
+          "saturated and the error drives it further) or none", choices=("clamp", "none")),
     # controller gains (one value for every lane, or one per lane)
     Field("kp", "reals", 0.0, "proportional gain Kp: one value for every lane, or one per lane", lo=0.0, hi=1e6),
     Field("ki", "reals", 0.0, "integral gain Ki (of 1/s^lambda): one value for every lane, or one per lane",
@@ -249,9 +265,9 @@ def _own(*fields: Field) -> dict[str, Field]:
 #: fields it needs, and its own run options).
 NODES: dict[str, dict[str, Field]] = {
     "plant": {**_loop("plant", "num", "den", "delay", "Ts", "h", "horizon", "disturbance_size",
-                      "disturbance_start", "divergence_bound"), **_own(_SIM)},
+                      "disturbance_start", "divergence_bound", "umax"), **_own(_SIM)},
     "controller": {**_loop(*GAINS, "oustaloup_N", "band", "fractional", "derivative_filter", "method", "Ts",
-                           "setpoint"), **_own(_SIM)},
+                           "setpoint", "umax", "anti_windup"), **_own(_SIM)},
     "netem": {**_loop("delay_sc", "drop_sc", "tso_sc", "delay_ca", "drop_ca", "tso_ca", "arrival", "Ts", "h",
                       "horizon"), **_own(
         _RTF,
@@ -280,6 +296,9 @@ NODES: dict[str, dict[str, Field]] = {
               lo=0, hi=10**6),
         Field("bounds", "reals", [0.0], "low/high pairs for Kp Ki Kd [lambda mu]; [0.0]: the defaults",
               lo=-1e12, hi=1e12),
+        Field("cost", "text", "", "the episodes' cost as JSON (ncs_engine.CostSpec fields: w1, w2, isco_signal, "
+              "control_bound, penalty, overshoot_max, settling_max, settling_band); empty: the defaults (the "
+              "divergence bound is the plant's)"),
         _SIM),
 }
 

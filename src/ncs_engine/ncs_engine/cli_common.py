@@ -19,7 +19,7 @@ from ncs_netem import delay as dl
 from ncs_plant import PRESETS, TransferFunction, preset
 
 from .cost import CostSpec
-from .loop import ControllerOptions, Disturbance, LoopSpec
+from .loop import ControllerOptions, Disturbance, LoopSpec, Saturation
 
 GIVEN = "_ncs_given"
 #: The loop's options (argparse dests), set by :func:`add_loop_args`.
@@ -128,6 +128,19 @@ def _add_loop_args(p: argparse.ArgumentParser) -> None:
     _add_field(g, "--w1", "w1")
     _add_field(g, "--w2", "w2")
     _add_field(g, "--isco-signal", "isco_signal")
+    g = p.add_argument_group("divergence, saturation and constraints (docs/modelling.md, docs/tuning.md)")
+    _add_field(g, "--divergence-bound", "divergence_bound")
+    _add_field(g, "--control-bound", "control_bound")
+    _add_field(g, "--penalty", "penalty", "scale P of a diverged episode's J = P (2 - t_div / T); must exceed 2 B, "
+               "B the cost bound (default 3 B)")
+    _add_field(g, "--umax", "umax", "actuator limit: the controller's command is clipped to [-umax, umax] "
+               "(default no limit)")
+    _add_field(g, "--anti-windup", "anti_windup")
+    _add_field(g, "--overshoot-max", "overshoot_max", "limit on the overshoot, a fraction of |setpoint| (default "
+               "none); a response past it scores J in (B, 2B)")
+    _add_field(g, "--settling-max", "settling_max", "limit on the settling time [s] (default none); a response past "
+               "it scores J in (B, 2B)")
+    _add_field(g, "--settling-band", "settling_band")
 
 
 #: The loop field each loop option sets (``--delay`` and ``--drop``: both paths).
@@ -135,7 +148,10 @@ OPTION_FIELDS = {"plant": "plant", "num": "num", "den": "den", "plant_delay": "d
                  "band": "band", "fractional": "fractional", "derivative_filter": "derivative_filter",
                  "method": "method", "delay": "delay_sc", "drop": "drop_sc", "arrival": "arrival", "Ts": "Ts",
                  "h": "h", "horizon": "horizon", "setpoint": "setpoint", "w1": "w1", "w2": "w2",
-                 "isco_signal": "isco_signal"}
+                 "isco_signal": "isco_signal", "divergence_bound": "divergence_bound",
+                 "control_bound": "control_bound", "penalty": "penalty", "umax": "umax",
+                 "anti_windup": "anti_windup", "overshoot_max": "overshoot_max", "settling_max": "settling_max",
+                 "settling_band": "settling_band"}
 
 
 _NETWORK_DESTS = ("delay", "delay_sc", "delay_ca", "drop", "drop_sc", "drop_ca", "no_tso")
@@ -216,7 +232,27 @@ def loop_from_args(a: argparse.Namespace) -> LoopSpec:
                 return ChannelSpec(law, p, ls.default(f"tso_{path}") and not a.no_tso, a.arrival)
         net = NetworkSpec(ch("sc"), ch("ca"))
     dist = parse_disturbance(a.disturbance)
-    return LoopSpec(plant, net, TimeGrid(a.Ts, a.h, a.horizon), a.setpoint, dist,
-                    CostSpec(a.w1, a.w2, a.isco_signal),
-                    ControllerOptions(OustaloupOptions(a.oustaloup_N, a.band[0], a.band[1]), a.fractional,
-                                      a.derivative_filter, a.method))
+    with _named_options():
+        cost = CostSpec(a.w1, a.w2, a.isco_signal, a.divergence_bound, a.control_bound, a.penalty,
+                        a.overshoot_max, a.settling_max, a.settling_band)
+        sat = Saturation(a.umax, a.anti_windup)
+    opts = ControllerOptions(OustaloupOptions(a.oustaloup_N, a.band[0], a.band[1]), a.fractional,
+                             a.derivative_filter, a.method)
+    with _named_options():
+        return LoopSpec(plant, net, TimeGrid(a.Ts, a.h, a.horizon), a.setpoint, dist, cost, opts, sat)
+
+
+class _named_options:
+    """Re-raise a cost or saturation error (``penalty: expected ...``) under its option (``--penalty``)."""
+
+    NAMES = {"divergence_bound", "control_bound", "penalty", "umax", "anti_windup", "overshoot_max", "settling_max",
+             "settling_band", "w1", "w2", "w1, w2", "isco_signal", "setpoint"}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, typ, exc, tb):
+        if isinstance(exc, NCSValueError) and exc.name in self.NAMES:
+            flag = "/".join("--" + n.strip().replace("_", "-") for n in exc.name.split(","))
+            raise type(exc)(flag, exc.expected, exc.got) from None
+        return False

@@ -22,6 +22,7 @@ from ncs_netem import path_arrays
 from ncs_plant import DiscretePlant, PeriodResponse
 
 from . import kernel
+from .cost import finalise
 from .kernel import N_METRICS
 from .loop import LoopSpec
 from .result import EpisodeBatch
@@ -222,10 +223,16 @@ def simulate(loop: LoopSpec, params: Sequence[float] | np.ndarray, seeds: int | 
     record : bool
         Keep y, u and the applied u at every sampling instant (memory: 3 x 8 x L x T/Ts bytes).
     full_metrics : bool
-        Also integrate IAE, ISE, ITSE and ISTES (J needs only ITAE and ISCO; tuning turns this off).
+        Also integrate IAE, ISE, ITSE and ISTES and the response metrics (overshoot, settling
+        time, peak |u|); J needs only ITAE and ISCO, so tuning turns this off. A loop with an
+        overshoot or settling-time limit (``loop.cost.has_limits``) computes every metric anyway.
     use_lockstep : bool
-        Let the kernel's lock-step path (:mod:`ncs_engine.kernel`) run the batch where it applies;
-        False keeps it on the general path. The numbers are the same either way.
+        Let the kernel's lock-step path (:mod:`ncs_engine.kernel`) run the batch where it applies
+        (never under an actuator limit, ``loop.saturation.umax``); False keeps it on the general
+        path. The numbers are the same either way.
+
+    The metrics go through :func:`ncs_engine.cost.finalise` (R2 and the limits) before the batch
+    is made.
     """
     if not isinstance(loop, LoopSpec):
         raise v.NCSTypeError("loop", "a LoopSpec", loop)
@@ -251,6 +258,7 @@ def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[Discr
 
     ``use_lockstep``: as in :func:`simulate`.
     """
+    full_metrics = bool(full_metrics) or loop.cost.has_limits  # the limits need the response metrics
     plant = discrete_plant(loop)
     g = loop.grid
     packed = pack_controllers(ctrls)
@@ -262,6 +270,7 @@ def run_prepared(loop: LoopSpec, p: np.ndarray, s: np.ndarray, ctrls: list[Discr
     by_seed = np.argsort(s, kind="stable")  # lanes of one seed share its drawn schedule
     kernel.run(plant, period_response(loop), g, sc, ca, loop, s, by_seed, cidx, packed, full_metrics, record,
                metrics, counts, traces, use_lockstep)
+    finalise(metrics, loop)
     batch = EpisodeBatch(loop, p, s, metrics, counts)
     if record:
         batch.t = np.arange(K + 1) * g.Ts

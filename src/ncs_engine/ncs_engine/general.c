@@ -21,8 +21,15 @@
  * (lockstep.c: at most two states, or up to twelve diagonal states as a fixed tree), so that the
  * two paths give the same numbers bit for bit.
  *
+ * The actuator limit (umax finite) and its anti-windup run here only (the lock-step path does
+ * not take such a batch): u = sat(v) of the controller's output v, and with the clamp the whole
+ * controller state is held while u != v and e v > 0 (ncs_controller.ControllerBank, the one
+ * Python definition). With all metrics the response metrics are formed from the ticks' outputs
+ * as ncs_engine.cost.CostAccumulator forms them: overshoot, settling time, peak |u|.
+ *
  * Lanes never mix: lane i's arithmetic is the same whatever call or thread it runs in. A lane
- * that diverges stops there (its cost is the divergence penalty).
+ * that diverges (R1: |y_k| past divergence_bound, or |u_k| past control_bound, at instant k)
+ * stops there (its cost is the divergence penalty).
  */
 #include "ncs_kernel.h"
 
@@ -213,6 +220,15 @@ static inline __attribute__((always_inline)) void lane_body(const NcsInputs *in,
     const double *equil = in->equilibrium;
     const double sum_of_held = in->tick_sum_of_held, moment_of_held = in->tick_moment_of_held;
     const int full = (int)in->all_metrics, p_modal = (int)in->modal_plant;
+    /* R1's bound on the command; the actuator limit (SAT) and the anti-windup (AW) */
+    const double u_bound = in->control_bound, umax = in->umax;
+    const int limited = umax < INFINITY, clamp = limited && in->anti_windup == 1;
+    /* the response metrics (all metrics only): max sgn(r) y_i, the last tick outside the band
+     * (found in a period whose largest |e| is outside it) */
+    const double r_abs = fabs(r), r_sgn = r > 0.0 ? 1.0 : (r < 0.0 ? -1.0 : 0.0);
+    const double band_abs = in->settling_band * r_abs;
+    double y_peak = -INFINITY;
+    i64 last_out = -1;
     double x_local[2], x_end_local[2];
     double *restrict x = NX > 0 ? x_local : W->x, *restrict x_end = NX > 0 ? x_end_local : W->x_end;
     double *restrict y_sample = W->y_sample, *restrict u_cmd = W->u_cmd, *restrict y_tick = W->y_tick;
@@ -234,8 +250,10 @@ static inline __attribute__((always_inline)) void lane_body(const NcsInputs *in,
         ctl_in[i] = in->controller_B[ci * nc + i];
         ctl_out[i] = in->controller_C[ci * nc + i];
     }
-    /* the common case sums the controller's output as the lock-step path does */
-    const int common = (nx == 1 || nx == 2) && p_modal && motion_of_held == 0.0 && modal_c && !full;
+    /* the common case sums the controller's output as the lock-step path does (not under an
+     * actuator limit, which the lock-step path does not take: there the controller loop below
+     * runs with J alone and with all metrics alike, so the two give the same commands) */
+    const int common = (nx == 1 || nx == 2) && p_modal && motion_of_held == 0.0 && modal_c && !full && !limited;
     int diag_c = 1;
     for (i64 i = 0; i < nc; i++)
         diag_c = diag_c && ctl_sub[i] == 0.0;
@@ -297,10 +315,16 @@ static inline __attribute__((always_inline)) void lane_body(const NcsInputs *in,
             for (int i = 0; i < NZ_TREE; i++)
                 tree_x[i] = tree_a[i] * tree_x[i] + tree_b[i] * e;
         } else {
-            u = ctl_d * e;
+            /* v: the controller's output; u = sat(v) (SAT); AW "clamp": the whole state held while
+             * the command is saturated and the error drives it further (u != v, e v > 0) */
+            double v = ctl_d * e;
             for (i64 i = 0; i < nc; i++)
-                u += ctl_out[i] * ctl_x[i];
-            if (modal_c) { /* lower bidiagonal: update from the last state down */
+                v += ctl_out[i] * ctl_x[i];
+            u = limited ? (v > umax ? umax : (v < -umax ? -umax : v)) : v;
+            const int hold = clamp && u != v && e * v > 0.0;
+            if (hold) {
+                /* x[k + 1] = x[k] */
+            } else if (modal_c) { /* lower bidiagonal: update from the last state down */
                 for (i64 i = nc - 1; i > 0; i--)
                     ctl_x[i] = ctl_diag[i] * ctl_x[i] + ctl_sub[i] * ctl_x[i - 1] + ctl_in[i] * e;
                 if (nc > 0)
@@ -315,6 +339,11 @@ static inline __attribute__((always_inline)) void lane_body(const NcsInputs *in,
                 for (i64 i = 0; i < nc; i++)
                     ctl_x[i] = ctl_x_next[i];
             }
+        }
+        /* R1 on the command (after SAT): the lane stops here, u not counted */
+        if (!(fabs(u) <= u_bound)) {
+            t_div = (double)k * Ts;
+            break;
         }
         u_cmd[k] = u;
         s_isco += u * u;
@@ -357,15 +386,29 @@ static inline __attribute__((always_inline)) void lane_body(const NcsInputs *in,
                 add_step(in, y_tick, x_end, o_dist, in->disturbance_size);
                 dist_on = in->disturbance_size;
             }
-            for (i64 i = 0; i < m; i++) {
-                const double ee = r - y_tick[i], ae = fabs(ee), tt = (tf0 + tick_index[i]) * h;
-                a_itae[i] += tt * ae;
-                if (full) {
-                    const double e2 = ee * ee;
+            if (full) { /* two loops: the one for J alone stays a vector loop */
+                double ae_max = 0.0;
+                for (i64 i = 0; i < m; i++) {
+                    const double ee = r - y_tick[i], ae = fabs(ee), tt = (tf0 + tick_index[i]) * h;
+                    const double e2 = ee * ee, sy = r_sgn * y_tick[i];
+                    a_itae[i] += tt * ae;
                     a_iae[i] += ae;
                     a_ise[i] += e2;
                     a_itse[i] += tt * e2;
                     a_istes[i] += tt * tt * e2;
+                    y_peak = sy > y_peak ? sy : y_peak;
+                    ae_max = ae > ae_max ? ae : ae_max;
+                }
+                if (ae_max > band_abs) { /* outside the band in this period: its last tick outside */
+                    i64 i = m - 1;
+                    while (!(fabs(r - y_tick[i]) > band_abs))
+                        i--;
+                    last_out = k * m + i;
+                }
+            } else {
+                for (i64 i = 0; i < m; i++) {
+                    const double ae = fabs(r - y_tick[i]), tt = (tf0 + tick_index[i]) * h;
+                    a_itae[i] += tt * ae;
                 }
             }
         } else {
@@ -438,14 +481,30 @@ static inline __attribute__((always_inline)) void lane_body(const NcsInputs *in,
             mt[4] = h * (s2 + 0.5 * (eN * eN - e0 * e0));
             mt[5] = h * (s3 + 0.5 * TN * eN * eN);
             mt[6] = h * (s4 + 0.5 * TN * TN * eN * eN);
+            /* the response over the ticks 0..N (y at tick N: the end output) */
+            const double sy = r_sgn * y;
+            y_peak = sy > y_peak ? sy : y_peak;
+            last_out = fabs(eN) > band_abs ? n_ticks : last_out;
+            const double ov = (y_peak - r_abs) / r_abs;
+            mt[8] = r == 0.0 ? NAN : (ov > 0.0 ? ov : 0.0);
+            const double settled = last_out < 0 ? 0.0 : (last_out < n_ticks ? (double)(last_out + 1) * h : INFINITY);
+            mt[9] = r == 0.0 ? NAN : settled;
+            double u_peak = 0.0; /* over the commands sent (after SAT) */
+            for (i64 k = 0; k < K; k++) {
+                const double au = fabs(u_cmd[k]);
+                u_peak = au > u_peak ? au : u_peak;
+            }
+            mt[10] = u_peak;
         } else {
             for (int i = 3; i < 7; i++)
+                mt[i] = NAN;
+            for (int i = 8; i < N_METRICS; i++)
                 mt[i] = NAN;
         }
         mt[7] = -1.0;
     } else {
         mt[0] = in->penalty * (2.0 - t_div / T);
-        for (int i = 1; i < 7; i++)
+        for (int i = 1; i < N_METRICS; i++)
             mt[i] = NAN;
         mt[7] = t_div;
     }

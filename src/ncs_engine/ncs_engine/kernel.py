@@ -9,7 +9,8 @@ Python definition. It has two paths with the same numbers:
 
 * the **general path** (``general.c``): any batch :func:`ncs_engine.simulate` accepts, one lane
   at a time (any plant order, any controller, TSO buffer or not, the load disturbance, all
-  metrics, recorded traces, divergence);
+  metrics with the response metrics, recorded traces, divergence, the actuator limit and its
+  anti-windup);
 * the **lock-step path** (``lockstep.c``, machines with AVX2): the paper's common case
   (:func:`lockstep_accepts`), four lanes per vector, bit for bit the general path's numbers.
 
@@ -67,6 +68,9 @@ class Metric(IntEnum):
     ITSE = 5
     ISTES = 6
     T_DIVERGED = 7  # -1 for a lane that did not diverge
+    OVERSHOOT = 8  # the response metrics: all metrics only (NaN with J alone, and for a diverged lane)
+    SETTLING_TIME = 9
+    PEAK_U = 10
 
 
 N_METRICS = len(Metric)
@@ -289,13 +293,15 @@ class KernelInputs(ctypes.Structure):
         ("lockstep_kind", _i64),
         ("sensor_path", PathInputs), ("actuator_path", PathInputs),
         ("setpoint", _f64), ("disturbance_size", _f64), ("disturbance_tick", _i64), ("w_itae", _f64),
-        ("w_isco", _f64), ("divergence_bound", _f64), ("penalty", _f64), ("isco_of_applied", _i64),
+        ("w_isco", _f64), ("divergence_bound", _f64), ("control_bound", _f64), ("umax", _f64),
+        ("anti_windup", _i64), ("settling_band", _f64), ("penalty", _f64), ("isco_of_applied", _i64),
         ("all_metrics", _i64), ("record", _i64),
     ]
 
 
 class KernelOutputs(ctypes.Structure):
-    """Where the kernel writes (C ``NcsOutputs``): metrics (lanes x 8), counts (lanes x 2 x 5), traces."""
+    """Where the kernel writes (C ``NcsOutputs``): metrics (lanes x :data:`N_METRICS`), counts (lanes x 2 x 5),
+    traces."""
 
     _fields_ = [("metrics", _D), ("counts", _L), ("y", _D), ("u", _D), ("u_applied", _D)]
 
@@ -334,6 +340,7 @@ def kernel_inputs(plant, pr, grid, sc, ca, loop, controllers: tuple, full: bool,
     ``controllers`` the packed ``(A, B, C, D, modal)`` of :func:`ncs_engine.engine.pack_controllers`."""
     A, B, C, D, modal = controllers
     c = loop.cost
+    sat = loop.saturation
     return KernelInputs(
         ticks_per_period=grid.m, n_periods=grid.n_samples, tick=grid.h, period=grid.Ts,
         n_states=pr.Pm.shape[0], input_delay_ticks=plant.d, modal_plant=int(plant.modal),
@@ -349,7 +356,9 @@ def kernel_inputs(plant, pr, grid, sc, ca, loop, controllers: tuple, full: bool,
         sensor_path=_path_inputs(sc, keep), actuator_path=_path_inputs(ca, keep),
         setpoint=float(loop.setpoint), disturbance_size=float(loop.disturbance.size),
         disturbance_tick=loop.disturbance_tick, w_itae=c.w1, w_isco=c.w2, divergence_bound=c.divergence_bound,
-        penalty=c.penalty, isco_of_applied=int(c.isco_signal == "applied"), all_metrics=int(full),
+        control_bound=c.control_bound, umax=np.inf if sat.umax is None else float(sat.umax),
+        anti_windup=int(sat.anti_windup == "clamp"), settling_band=c.settling_band,
+        penalty=loop.penalty, isco_of_applied=int(c.isco_signal == "applied"), all_metrics=int(full),
         record=int(record))
 
 
@@ -390,13 +399,15 @@ def controller_rows(A: np.ndarray, B: np.ndarray, C: np.ndarray,
 
 
 def lockstep_accepts(plant, pr, grid, sc, ca, dist_tick: int, full: bool, record: bool,
-                     modal: np.ndarray) -> bool:
+                     modal: np.ndarray, limited: bool = False) -> bool:
     """Whether the lock-step path covers this batch: a modal plant of one or two states whose modes
     have equilibria, modal controllers, TSO buffers on both paths, no load disturbance, J only,
-    nothing recorded (and controllers of at most twelve states: :func:`controller_rows`)."""
+    nothing recorded, no actuator limit (``limited``: ``saturation.umax`` set; SAT and the
+    anti-windup are the general path's) (and controllers of at most twelve states:
+    :func:`controller_rows`)."""
     nx = pr.Pm.shape[0]
     return (nx in (1, 2) and bool(plant.modal) and pr.Mres == 0.0 and bool(np.all(modal))
-            and sc.tso and ca.tso and dist_tick < 0 and not full and not record
+            and sc.tso and ca.tso and dist_tick < 0 and not full and not record and not limited
             and grid.n_samples < 2**31 - 1 and grid.m < 2**31 - 1)
 
 
@@ -434,7 +445,7 @@ def run(plant, pr, grid, sc, ca, loop, seeds: np.ndarray, by_seed: np.ndarray, c
         controllers: tuple, full: bool, record: bool, metrics: np.ndarray, counts: np.ndarray,
         traces: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, use_lockstep: bool = True,
         n_threads: int | None = None) -> str:
-    """Run every lane; fills ``metrics`` (L x 8), ``counts`` (L x 2 x 5) and, recorded, ``traces``
+    """Run every lane; fills ``metrics`` (L x :data:`N_METRICS`), ``counts`` (L x 2 x 5) and, recorded, ``traces``
     (y (L x K+1), u, u_applied (L x K)). Returns the path taken, ``"lockstep"`` or ``"general"``.
 
     ``by_seed`` lists the lanes sorted by seed (lanes of one seed share a drawn schedule);
@@ -453,7 +464,8 @@ def run(plant, pr, grid, sc, ca, loop, seeds: np.ndarray, by_seed: np.ndarray, c
     by_seed = np.ascontiguousarray(by_seed, dtype=np.int64)
     A, B, C, D, modal = controllers
     if (use_lockstep and lib.has_lockstep and os.environ.get("NCS_LOCKSTEP", "1") != "0"
-            and lockstep_accepts(plant, pr, grid, sc, ca, loop.disturbance_tick, full, record, modal)):
+            and lockstep_accepts(plant, pr, grid, sc, ca, loop.disturbance_tick, full, record, modal,
+                                 loop.saturation.umax is not None)):
         ctl = controller_rows(A, B, C, D)
         if ctl is not None:
             rows, kinds = ctl

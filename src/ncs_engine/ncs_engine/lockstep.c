@@ -10,7 +10,8 @@
  * Scope (ncs_engine.kernel.lockstep_accepts decides): modal plant of one or two states whose
  * modes all have an equilibrium, modal controllers of at most twelve states (three loops: at most
  * two states, diagonal, lower bidiagonal; each lane with its own), TSO buffers on both paths, no
- * load disturbance, J only, nothing recorded. Anything else runs on the general path; so does
+ * load disturbance, no actuator limit, J only, nothing recorded. R1 checks the commands as the
+ * general path does (one vector compare per period). Anything else runs on the general path; so does
  * everything where the library is built without AVX2 (this file then holds only stubs).
  *
  * Per group of four lanes: each path's packets are drawn for the four lanes at once (as vectors
@@ -435,7 +436,7 @@ static void schedule4(const i64 seed[4], const Path *sc, const Path *ca, i64 m, 
 typedef struct {
     i64 m, K, d, two, kind, isco_applied, nc; /* kind of controller: 0 at most two states, 1 diagonal,
                                                * 2 lower bidiagonal; nc: states (padded) */
-    double h, Ts, r, y_bound, penalty, w1, w2, Dp, W0ab, W1ab;
+    double h, Ts, r, y_bound, u_bound, penalty, w1, w2, Dp, W0ab, W1ab;
     double c[2], cp0[2], mp[2], xq[2], w0[2], w1p[2], pm[2], sab[2];
     const double *CYab, *CYoff, *CP, *rows; /* rows: (m+1) x 8 */
     /* the same per-tick constants padded to mp4 (a multiple of 4) ticks, for the lane-by-lane
@@ -552,6 +553,7 @@ static inline __attribute__((always_inline)) void periods4_body(
     const __m256d ca0 = za[0], ca2 = zb[0], ca3 = zc[0], cb0 = za[1], cb1 = LANES(37), cb2 = zb[1], cb3 = zc[1];
 #undef LANES
     const __m256d r = SET1(P->r), Dp = SET1(P->Dp), ybnd = SET1(P->y_bound), inf = SET1(INFINITY);
+    const __m256d ubnd = SET1(P->u_bound);
     const __m256d c_0 = SET1(P->c[0]), c_1 = SET1(P->c[1]);
     const __m256d cp0_0 = SET1(P->cp0[0]), cp0_1 = SET1(P->cp0[1]), mp_0 = SET1(P->mp[0]), mp_1 = SET1(P->mp[1]);
     const __m256d xq_0 = SET1(P->xq[0]), xq_1 = SET1(P->xq[1]), w0_0 = SET1(P->w0[0]), w0_1 = SET1(P->w0[1]);
@@ -564,19 +566,25 @@ static inline __attribute__((always_inline)) void periods4_body(
     double t_div[4] = {-1.0, -1.0, -1.0, -1.0};
     int alive = 0xF;
     double tf0s = 0.0;
+    /* R1 on the commands: the lanes whose command of the period before was past the bound (or not
+     * a number), tested with this period's samples (one test per period for both). Such a lane
+     * diverged at that instant: what it computed since is discarded with it, and lanes never
+     * mix, so the numbers are the general path's, which stops the lane there. */
+    __m256d u_over = zero;
     for (i64 k = 0; k < K; k++) {
         const __m256d vp = ADD(ua, dist_on);
         __m256d y = ADD(MUL(Dp, vp), MUL(c_0, x0));
         if (two)
             y = ADD(y, MUL(c_1, x1));
-        /* |y| > bound, or y not finite */
+        /* |y| > bound, or y not finite; or the last command past its bound */
         const __m256d ay = vabs(y);
-        int bad = _mm256_movemask_pd(_mm256_or_pd(_mm256_cmp_pd(ay, ybnd, _CMP_GT_OQ),
-                                                  _mm256_cmp_pd(ay, inf, _CMP_NLT_UQ))) & alive;
+        int bad = _mm256_movemask_pd(_mm256_or_pd(_mm256_or_pd(_mm256_cmp_pd(ay, ybnd, _CMP_GT_OQ),
+                                                               _mm256_cmp_pd(ay, inf, _CMP_NLT_UQ)), u_over)) & alive;
         if (bad) {
+            const int bad_u = _mm256_movemask_pd(u_over);
             for (int j = 0; j < 4; j++)
                 if (bad >> j & 1)
-                    t_div[j] = (double)k * P->Ts;
+                    t_div[j] = (double)(bad_u >> j & 1 ? k - 1 : k) * P->Ts;
             alive &= ~bad;
             if (!alive)
                 break;
@@ -616,6 +624,9 @@ static inline __attribute__((always_inline)) void periods4_body(
             for (int i = 0; i < NZ; i++)
                 z[i] = ADD(MUL(za[i], z[i]), MUL(zb[i], e));
         }
+        /* R1 on the command: !(|u| <= bound), NaN included (no actuator limit here: u is the
+         * controller's output), tested with the next period's samples (above) */
+        u_over = _mm256_cmp_pd(vabs(u), ubnd, _CMP_NLE_UQ);
         ST(uc + 4 * (k & mask), u);
         si = ADD(si, MUL(u, u));
         const int32_t *row = S->held + SROW * k; /* held, off, q, rare of the four lanes */
@@ -693,6 +704,10 @@ static inline __attribute__((always_inline)) void periods4_body(
             x1 = nx1;
         }
     }
+    const int bad_last = _mm256_movemask_pd(u_over) & alive; /* the last period's command */
+    for (int j = 0; j < 4; j++)
+        if (bad_last >> j & 1)
+            t_div[j] = (double)(K - 1) * P->Ts;
     double vx0[4], vx1[4], vua[4], vsi[4], vsl[4];
     ST(vx0, x0); ST(vx1, x1); ST(vua, ua); ST(vsi, si); ST(vsl, sl);
     for (int j = 0; j < 4; j++) {
@@ -768,6 +783,7 @@ int ncs_run_lockstep(const NcsInputs *in, i64 n_lanes, const i64 *lanes, const i
     P.kind = in->lockstep_kind; P.isco_applied = in->isco_of_applied; P.nc = in->controller_states;
     const Path sc = in->sensor_path, ca = in->actuator_path;
     P.h = in->tick; P.Ts = in->period; P.r = in->setpoint; P.y_bound = in->divergence_bound; P.penalty = in->penalty;
+    P.u_bound = in->control_bound;
     P.w1 = in->w_itae; P.w2 = in->w_isco; P.Dp = in->feedthrough;
     P.W0ab = in->tick_sum_of_held; P.W1ab = in->tick_moment_of_held;
     for (int j = 0; j < 2; j++) {
@@ -895,8 +911,8 @@ int ncs_run_lockstep(const NcsInputs *in, i64 n_lanes, const i64 *lanes, const i
         for (int j = 0; j < 4; j++) {
             if (g + j >= n_lanes)
                 break;
-            double *mt = metrics + 8 * lane[j];
-            i64 *ct = counts + 10 * lane[j];
+            double *mt = metrics + N_METRICS * lane[j];
+            i64 *ct = counts + 2 * N_COUNTS * lane[j];
             for (int i = 0; i < 5; i++) {
                 ct[i] = S->counts[j][0][i];
                 ct[5 + i] = S->counts[j][1][i];
@@ -928,12 +944,12 @@ int ncs_run_lockstep(const NcsInputs *in, i64 n_lanes, const i64 *lanes, const i
                 mt[0] = P.w1 * itae + P.w2 * isco;
                 mt[1] = itae;
                 mt[2] = isco;
-                for (int i = 3; i < 7; i++)
-                    mt[i] = NAN;
+                for (int i = 3; i < N_METRICS; i++)
+                    mt[i] = NAN; /* J alone: no IAE ... ISTES, no response metrics */
                 mt[7] = -1.0;
             } else {
                 mt[0] = P.penalty * (2.0 - td / T);
-                for (int i = 1; i < 7; i++)
+                for (int i = 1; i < N_METRICS; i++)
                     mt[i] = NAN;
                 mt[7] = td;
             }

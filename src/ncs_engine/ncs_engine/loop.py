@@ -27,7 +27,7 @@ from ncs_netem import ChannelSpec, NetworkSpec
 from ncs_netem import delay as dl
 from ncs_plant import TransferFunction, preset
 
-from .cost import CostSpec
+from .cost import CostSpec, cost_bound, penalty_of
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,24 @@ class Disturbance:
     def __post_init__(self) -> None:
         _real("disturbance size", "disturbance_size", self.size)
         _real("disturbance start", "disturbance_start", self.start)
+
+
+@dataclass(frozen=True)
+class Saturation:
+    """The actuator's limit: the controller's command ``u = clip(v, -umax, umax)`` (None: no limit),
+    and the anti-windup under it (``"clamp"``: the controller's state is held while the command is
+    saturated and the error drives it further; ``"none"``). docs/modelling.md."""
+
+    umax: float | None = default("umax")
+    anti_windup: str = default("anti_windup")
+
+    def __post_init__(self) -> None:
+        if self.umax is not None:
+            v.real("umax", self.umax, lo=0.0, lo_open=True)
+        v.choice("anti_windup", self.anti_windup, LOOP["anti_windup"].choices)
+
+    def to_dict(self) -> dict:
+        return {"umax": self.umax, "anti_windup": self.anti_windup}
 
 
 def _real(name: str, key: str, value) -> float:
@@ -100,6 +118,8 @@ class LoopSpec:
     disturbance : Disturbance
     cost : CostSpec
     controller : ControllerOptions
+    saturation : Saturation
+        The actuator's limit and the anti-windup (default: no limit).
     """
 
     plant: TransferFunction = field(default_factory=default_plant)
@@ -109,18 +129,35 @@ class LoopSpec:
     disturbance: Disturbance = field(default_factory=Disturbance)
     cost: CostSpec = field(default_factory=CostSpec)
     controller: ControllerOptions = field(default_factory=ControllerOptions)
+    saturation: Saturation = field(default_factory=Saturation)
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, TransferFunction):
             raise v.NCSTypeError("plant", "a TransferFunction", self.plant)
         _real("setpoint", "setpoint", self.setpoint)
         for name, typ in (("network", NetworkSpec), ("grid", TimeGrid), ("disturbance", Disturbance),
-                          ("cost", CostSpec), ("controller", ControllerOptions)):
+                          ("cost", CostSpec), ("controller", ControllerOptions), ("saturation", Saturation)):
             if not isinstance(getattr(self, name), typ):
                 raise v.NCSTypeError(name, f"a {typ.__name__}", getattr(self, name))
         if self.disturbance.size != 0.0 and self.disturbance.start >= self.grid.T:
             raise v.NCSValueError("disturbance start", f"a time within the horizon [0, {self.grid.T:g}) s (a "
                                   "disturbance that starts later never acts)", self.disturbance.start)
+        c = self.cost
+        if c.has_limits and self.setpoint == 0.0:
+            which = ", ".join(k for k in ("overshoot_max", "settling_max") if getattr(c, k) is not None)
+            raise v.NCSValueError("setpoint", f"a nonzero set-point with {which} given (the overshoot and the "
+                                  "settling band are fractions of |setpoint|)", self.setpoint)
+        penalty_of(self)  # a given penalty must exceed 2 B
+
+    @property
+    def cost_bound(self) -> float:
+        """B: the largest J of a run that stays within the divergence bounds (:func:`ncs_engine.cost.cost_bound`)."""
+        return cost_bound(self)
+
+    @property
+    def penalty(self) -> float:
+        """P: the scale of a diverged run's J, ``P (2 - t_div / T)`` (:func:`ncs_engine.cost.penalty_of`)."""
+        return penalty_of(self)
 
     @classmethod
     def paper(cls, plant: str | TransferFunction | None = None, network: bool = True, **kw: Any) -> "LoopSpec":
@@ -143,11 +180,12 @@ class LoopSpec:
         return {"plant": self.plant.to_dict(), "network": self.network.to_dict(),
                 "grid": {"Ts": self.grid.Ts, "h": self.grid.h, "T": self.grid.T}, "setpoint": self.setpoint,
                 "disturbance": {"size": self.disturbance.size, "start": self.disturbance.start},
-                "cost": self.cost.to_dict(), "controller": self.controller.to_dict()}
+                "cost": self.cost.to_dict(), "controller": self.controller.to_dict(),
+                "saturation": self.saturation.to_dict()}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "LoopSpec":
-        known = {"plant", "network", "grid", "setpoint", "disturbance", "cost", "controller"}
+        known = {"plant", "network", "grid", "setpoint", "disturbance", "cost", "controller", "saturation"}
         unknown = set(d) - known
         if unknown:
             raise NCSConfigError("loop", "keys " + ", ".join(sorted(known)), sorted(unknown))
@@ -160,7 +198,8 @@ class LoopSpec:
             kw["network"] = NetworkSpec.from_dict(d["network"])
         if "setpoint" in d:
             kw["setpoint"] = d["setpoint"]
-        for key, typ in (("grid", TimeGrid), ("disturbance", Disturbance), ("cost", CostSpec)):
+        for key, typ in (("grid", TimeGrid), ("disturbance", Disturbance), ("cost", CostSpec),
+                         ("saturation", Saturation)):
             if key in d:
                 kw[key] = _from_mapping(typ, key, d[key])
         if "controller" in d:

@@ -24,7 +24,7 @@ typedef int64_t i64;
 #define KEY_ONE (INT64_C(1) << KEY_BITS)
 #define BIG (INT64_C(1) << 62)           /* "never": past any horizon */
 #define SAFE (1.0 + 1e-9)                /* closed-form ITAE margin (general.c) */
-#define N_METRICS 8                      /* J, ITAE, ISCO, IAE, ISE, ITSE, ISTES, t_diverged */
+#define N_METRICS 11 /* J, ITAE, ISCO, IAE, ISE, ITSE, ISTES, t_diverged, overshoot, settling_time, peak_u */
 #define N_COUNTS 5                       /* sent, dropped, discarded, delivered, in_flight */
 
 /* One network path (ncs_netem.channel.PathArrays). */
@@ -86,10 +86,14 @@ typedef struct {
     double disturbance_size;
     i64 disturbance_tick;               /* -1: none */
     double w_itae, w_isco;
-    double divergence_bound;
+    double divergence_bound;            /* R1: |y_k| above it (or y_k not finite) -> diverged at k Ts */
+    double control_bound;               /* R1: |u_k| above it (or u_k not finite) -> diverged at k Ts */
+    double umax;                        /* actuator limit: u = sat(v) to [-umax, umax] (+inf: none; general path) */
+    i64 anti_windup;                    /* 1: clamp (hold the controller state while saturated and driven further) */
+    double settling_band;               /* settling band, a fraction of |r| (response metrics) */
     double penalty;
     i64 isco_of_applied;                /* ISCO of the applied signal, not of the commands */
-    i64 all_metrics;                    /* IAE, ISE, ITSE, ISTES too */
+    i64 all_metrics;                    /* IAE, ISE, ITSE, ISTES and the response metrics too */
     i64 record;                         /* traces y, u, u_applied */
 } NcsInputs;
 

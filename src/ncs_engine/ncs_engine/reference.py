@@ -3,6 +3,13 @@
 This is the loop the distributed testbed runs (each node owns one of these objects), written
 straight from the timing rules of :mod:`ncs_engine.loop` with no precomputation. It is slow and
 serves as the oracle for the compiled kernel (tests) and as the benchmark's baseline.
+
+The rules are the model objects': the actuator limit and its anti-windup are
+:class:`~ncs_controller.ControllerBank`'s, the cost and the response metrics
+:class:`~ncs_engine.cost.CostAccumulator`'s, R2 and the limits :func:`~ncs_engine.cost.finalise`'s.
+R1: at instant ``k`` a lane whose sampled ``|y_k|`` exceeds ``divergence_bound`` (or is not
+finite), or whose command ``|u_k|`` (after the limit) exceeds ``control_bound``, is diverged at
+``k Ts``; its command ``u_k`` is not counted.
 """
 from __future__ import annotations
 
@@ -13,7 +20,7 @@ from ncs_netem import path_arrays
 from ncs_netem.relay import Receiver, Relay
 from ncs_plant import PlantSimulator
 
-from .cost import CostAccumulator
+from .cost import METRIC_FIELDS, CostAccumulator, finalise, penalised
 from .engine import as_params, as_seeds, controllers_for, discrete_plant
 from .loop import LoopSpec
 from .result import EpisodeBatch
@@ -29,7 +36,8 @@ def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> E
     g = loop.grid
     K, m, N = g.n_samples, g.m, g.n_ticks
     plant = PlantSimulator(discrete_plant(loop), L)
-    ctrl = ControllerBank(controllers_for(loop, p))
+    sat = loop.saturation
+    ctrl = ControllerBank(controllers_for(loop, p), sat.umax, sat.anti_windup)
     sc_path, ca_path = path_arrays(loop.network)
     relay_sc = Relay(sc_path, s, K, m, g.h, N)
     relay_ca = Relay(ca_path, s, K, m, g.h, N)
@@ -59,6 +67,14 @@ def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> E
             rx_ctrl.offer(pkt)
         e = loop.setpoint - rx_ctrl.value
         u = np.where(alive, ctrl.step(e), 0.0)
+        bad = alive & ~(np.abs(u) <= loop.cost.control_bound)  # R1 on the command
+        if bad.any():
+            t_div[bad] = k * g.Ts
+            alive &= ~bad
+            ys[bad, k] = np.nan
+            plant.x[bad] = 0.0
+            plant.reset_lanes(bad)
+            u = np.where(alive, u, 0.0)
         ctrl.x[~alive] = 0.0
         us[alive, k] = u[alive]
         cost.add_command(u)
@@ -80,14 +96,17 @@ def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> E
     y_end = plant.sample()
     ys[alive, K] = y_end[alive]
     res = cost.finish(y_end, N)
-    metrics = np.full((L, 8), np.nan)
-    for c, name in enumerate(("J", "ITAE", "ISCO", "IAE", "ISE", "ITSE", "ISTES")):
-        metrics[:, c] = res[name]
-    metrics[:, 7] = -1.0
+    metrics = np.full((L, len(METRIC_FIELDS)), np.nan)
+    for c, name in enumerate(METRIC_FIELDS):
+        if name in res:
+            metrics[:, c] = res[name]
+    i_div = METRIC_FIELDS.index("t_diverged")
+    metrics[:, i_div] = -1.0
     dead = ~alive
-    metrics[dead, 0] = loop.cost.penalty * (2.0 - t_div[dead] / g.T)
-    metrics[dead, 1:7] = np.nan
-    metrics[dead, 7] = t_div[dead]
+    metrics[dead] = np.nan
+    metrics[dead, 0] = penalised(loop, t_div[dead])
+    metrics[dead, i_div] = t_div[dead]
+    finalise(metrics, loop)
     counts = np.zeros((L, 2, 5), np.int64)
     for pi, (rel, rx) in enumerate(((relay_sc, rx_ctrl), (relay_ca, rx_act))):
         for lane, sch in enumerate(rel.sched):

@@ -22,6 +22,37 @@ def mean_ci(x: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
     return mu, mu - half, mu + half
 
 
+def _mean_of_known(x: np.ndarray) -> float:
+    """The mean of the values that are not NaN (NaN if none is)."""
+    x = x[~np.isnan(x)]
+    return float(x.mean()) if x.size else float("nan")
+
+
+def response_summary(metrics: np.ndarray, loop) -> dict:
+    """The response metrics of a metrics table (lanes, :data:`~ncs_engine.cost.METRIC_FIELDS`) over
+    its lanes that did not diverge: the mean ``overshoot`` (a fraction of |r|) and ``peak_u`` and
+    the largest ``peak_u_max``; ``settled``, the fraction that settled within the horizon,
+    ``not_settled`` how many did not, ``settling_time`` the mean over the settled ones and
+    ``settling_time_median`` the median over all of them (``inf`` when half or more did not
+    settle); ``infeasible``, how many broke a limit (``B < J``, :func:`ncs_engine.cost.finalise`),
+    ``cost_bound`` B, ``limits`` whether the loop sets any, and ``episodes`` and ``diverged``
+    (lanes). NaN where no lane has the value (J alone, or every lane diverged)."""
+    col = {k: metrics[:, i] for i, k in enumerate(METRIC_FIELDS)}
+    ok = col["t_diverged"] < 0
+    pu = col["peak_u"][ok]
+    st = col["settling_time"][ok]
+    st = st[~np.isnan(st)]
+    settled = np.isfinite(st)
+    B = loop.cost_bound
+    return {"overshoot": _mean_of_known(col["overshoot"][ok]), "peak_u": _mean_of_known(pu),
+            "peak_u_max": float(np.nanmax(pu)) if np.any(~np.isnan(pu)) else float("nan"),
+            "settled": float(settled.mean()) if st.size else float("nan"), "not_settled": int(np.sum(~settled)),
+            "settling_time": float(st[settled].mean()) if settled.any() else float("nan"),
+            "settling_time_median": float(np.median(st)) if st.size else float("nan"),
+            "infeasible": int(np.sum(col["J"][ok] > B)), "cost_bound": B, "limits": bool(loop.cost.has_limits),
+            "episodes": int(ok.size), "diverged": int(np.sum(~ok))}
+
+
 @dataclass
 class EpisodeBatch:
     """Episodes run with one :class:`~ncs_engine.loop.LoopSpec`, one row per lane.
@@ -31,8 +62,10 @@ class EpisodeBatch:
     params : (L, 5) array
         ``Kp, Ki, Kd, lambda, mu`` of each lane.
     seeds : (L,) int array
-    metrics : (L, 8) array
-        Columns :data:`~ncs_engine.cost.METRIC_FIELDS` (``J`` first; ``t_diverged`` = -1 if stable).
+    metrics : (L, len(METRIC_FIELDS)) array
+        Columns :data:`~ncs_engine.cost.METRIC_FIELDS` (``J`` first; ``t_diverged`` = -1 if stable;
+        the response metrics ``overshoot``, ``settling_time`` (``inf``: not settled at T),
+        ``peak_u`` with all metrics only, NaN for a diverged lane).
     counts : (L, 2, 5) int array
         Per path (sensor->controller, controller->actuator) the counters
         :data:`~ncs_netem.COUNT_FIELDS`.
@@ -72,10 +105,15 @@ class EpisodeBatch:
         return {f: self.counts[:, i, c] for c, f in enumerate(COUNT_FIELDS)}
 
     def summary(self, level: float = 0.95) -> dict:
+        """Mean J with its confidence interval, lanes diverged, the means of the other metrics over
+        the lanes that did not diverge (NaN where none has the value: J alone, or all diverged),
+        the response metrics (:func:`response_summary`) and the packet counts."""
         mu, lo, hi = mean_ci(self.J, level)
+        ok = ~self.diverged
         out = {"episodes": len(self), "J_mean": mu, "J_ci": (lo, hi), "diverged": int(self.diverged.sum())}
         for name in METRIC_FIELDS[1:7]:
-            out[name] = float(np.nanmean(self.metric(name))) if np.any(~self.diverged) else float("nan")
+            out[name] = _mean_of_known(self.metric(name)[ok])
+        out.update(response_summary(self.metrics, self.loop))
         for p in ("sc", "ca"):
             out[f"{p}_counts"] = {k: int(v.sum()) for k, v in self.path_counts(p).items()}
         return out

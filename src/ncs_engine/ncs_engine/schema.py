@@ -29,7 +29,7 @@ from ncs_netem import delay as dl
 from ncs_plant import PRESETS, TransferFunction, preset
 
 from .cost import CostSpec
-from .loop import ControllerOptions, Disturbance, LoopSpec
+from .loop import ControllerOptions, Disturbance, LoopSpec, Saturation
 
 #: The plant field with its allowed values (the presets are the plant package's).
 PLANT = ls.LOOP["plant"].replace(kind="choice", choices=tuple(PRESETS) + ("custom",))
@@ -136,7 +136,9 @@ def loop_from_nodes(nodes: Mapping[str, Mapping[str, Any]], source: str = "") ->
                              _get(d, "controller", "method"))
     loop = LoopSpec(tf, net, grid, _get(d, "controller", "setpoint"),
                     Disturbance(_get(d, "plant", "disturbance_size"), _get(d, "plant", "disturbance_start")),
-                    CostSpec(divergence_bound=_get(d, "plant", "divergence_bound")), opts)
+                    CostSpec(divergence_bound=_get(d, "plant", "divergence_bound")), opts,
+                    Saturation(float(umax) if (umax := _shared(d, "umax")) else None,
+                               _get(d, "controller", "anti_windup")))
     ct = d.get("controller", {})
     gains = [k for k in GAINS if k in ct]
     if not gains:

@@ -11,6 +11,10 @@ block's inputs have landed as long as ``(B - 1) m <= d`` (:func:`ncs_plant.max_b
 actuator's hold and landing rule is the relay's (:class:`ncs_netem.loop.LoopNetwork`); this node
 only steps :class:`~ncs_plant.simulator.PlantSimulator`.
 
+The actuator clips every input it receives to ``[-umax, umax]`` (parameter ``umax``; 0: no limit)
+before the load disturbance is added: a controller that does not saturate its commands still meets
+the actuator's limit (the project's controller saturates them already, so for it this is a no-op).
+
 Every parameter is refused during an episode (with the reason) and used from the next one.
 """
 from __future__ import annotations
@@ -118,6 +122,7 @@ class PlantNode(Node):
             self.sim = PlantSimulator(plant, self.L, block=g.m)
             self.alive = np.ones(self.L, bool)
             self.bound = float(v["divergence_bound"])
+            self.umax = float(v["umax"]) or None   # 0: no actuator limit
             size = float(v["disturbance_size"])
             self.dist = (int(round(v["disturbance_start"] / g.h)), size) if size else None
             self.period = 0          # the next period to advance
@@ -185,9 +190,12 @@ class PlantNode(Node):
 
     def _land(self, t0: int, held: np.ndarray) -> None:
         """The actuator's held input in ticks ``t0 ..`` (lanes x ticks), plus the load disturbance;
-        a frozen lane gets 0. Then the next block's samples (the output of the periods advanced for
-        them first)."""
+        a frozen lane gets 0. The input is first clipped to the actuator's limit ``umax`` (NaN stays
+        NaN). Then the next block's samples (the output of the periods advanced for them first)."""
         g = self.grid
+        if self.umax is not None:
+            u = self.umax
+            held = np.where(held > u, u, np.where(held < -u, -u, held))
         if self.dist is not None:
             jd, size = self.dist
             held = held + np.where(t0 + np.arange(held.shape[1]) >= jd, size, 0.0)

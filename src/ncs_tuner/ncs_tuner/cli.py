@@ -161,9 +161,13 @@ def _tune(a: argparse.Namespace, loop, name: str, problem: TuningProblem) -> int
     print(f"\n{label} {a.controller.upper()}: " + ", ".join(f"{n} = {x:.6g}" for n, x in zip(names, rep.x)))
     print(f"chosen among {rep.select_x.shape[0]} final candidates on {rep.select_J.shape[1]} selection seeds")
     print(f"J re-evaluated on {a.reeval_seeds} fresh seeds: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}]")
+    # the response metrics of the chosen controller on the re-evaluation's seeds (the same episodes)
+    from ncs_engine.cli import format_response, response_summary
+    resp = response_summary(simulate(loop, problem.params(rep.x), problem.seeds(REEVAL, 0, a.reeval_seeds)))
+    print(format_response(resp).strip() + f" on the {a.reeval_seeds} re-evaluation seeds")
     print(f"J in search (the final population's best noisy value, biased low): {rep.result.fun:.4f}")
     print(f"{rep.result.nfev} evaluations, {rep.result.episodes} episodes, {wall:.1f} s; {rep.result.message}")
-    d = {"loop": loop.to_dict(), "problem": problem.describe(), "wall_s": wall, **rep.to_dict()}
+    d = {"loop": loop.to_dict(), "problem": problem.describe(), "wall_s": wall, **rep.to_dict(), "response": resp}
     bad = dump_json(out / "result.json", d)
     from ncs_engine.plot import plot_batches
     b = simulate(loop, problem.params(rep.x), problem.seeds(REEVAL, 0, min(a.reeval_seeds, 100)), record=True)
@@ -200,9 +204,9 @@ def _plot_history(history, path: Path, label: str) -> None:
 
 
 #: ``ncs study`` options and the modes that use them (any other mode would ignore them).
-STUDY_OPTION_MODES = {"only": ("paper", "spread"), "jobs": ("paper", "spread"), "seed": ("paper",),
-                      "seeds": ("spread",), "scheduler": ("paper", "spread"), "study": ("figures",),
-                      **{d: ("paper", "spread") for d in GA_DESTS}}
+STUDY_OPTION_MODES = {"only": ("paper", "spread"), "jobs": ("paper", "spread", "compare"), "seed": ("paper",),
+                      "seeds": ("spread", "compare"), "scheduler": ("paper", "spread", "compare"),
+                      "study": ("figures",), **{d: ("paper", "spread", "compare") for d in GA_DESTS}}
 
 
 def check_study_args(a: argparse.Namespace) -> None:
@@ -241,9 +245,19 @@ def _study(a: argparse.Namespace, out: str) -> int:
             print(f"- [{c['verdict']}] {c['claim']}: {c['measured']}")
         return 0
     ga = ga_options(a)
+    if a.which == "compare":
+        from .study import compare_study
+        res = compare_study(out, seeds=10 if a.seeds is None else a.seeds, quick=a.quick, jobs=a.jobs, ga=ga,
+                            scheduler=a.scheduler)
+        print(f"compare finished in {res['wall_s']:.1f} s ({res['jobs']} runs at once): {out}/compare.md, "
+              f"compare.json, compare_table_3.png, compare_table_4.png")
+        for c in res["claims"]:
+            print(f"- [{c['verdict']}] {c['claim']} ({c['where']}): {c['measured']}")
+        return 0
     if a.which == "spread":
         from .study import seed_spread
-        res = seed_spread(out, a.only, seeds=a.seeds, quick=a.quick, jobs=a.jobs, ga=ga, scheduler=a.scheduler)
+        res = seed_spread(out, a.only, seeds=5 if a.seeds is None else a.seeds, quick=a.quick, jobs=a.jobs, ga=ga,
+                          scheduler=a.scheduler)
         for r in res["rows"]:
             w = "" if r["within"] is None else f"  within tolerance: {r['within']} of {len(r['J_reeval'])}"
             print(f"{r['key']}: J re-evaluated " + ", ".join(f"{j:.4g}" for j in r["J_reeval"]) + w)
@@ -338,16 +352,18 @@ def register(sub) -> None:
     add_tune_args(p)
     p.set_defaults(func=cmd_tune)
     p = sub.add_parser("study", help="reproduce the paper's tuning study (Tables 1-5)")
-    p.add_argument("which", choices=("paper", "figures", "spread"),
+    p.add_argument("which", choices=("paper", "figures", "spread", "compare"),
                    help="paper: re-tune Tables 1-5; figures: regenerate sec. 4's figures and check the claims; "
-                        "spread: repeat the --only runs with several run seeds")
+                        "spread: repeat the --only runs with several run seeds; compare: Tables 3 and 4 tuned by "
+                        "every algorithm over --seeds run seeds at equal budget, rank tests and box plots")
     p.add_argument("--quick", action="store_true", help="small budget (seconds; what the tests run)")
     p.add_argument("--out", default="out/study")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--only", nargs="+", help="run only the runs whose key contains one of these strings")
     p.add_argument("--jobs", type=int, default=None,
                    help="runs at once, each in its own process with one engine thread (default: one per core)")
-    p.add_argument("--seeds", type=int, default=5, help="spread: run seeds 0..N-1 (default 5)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="spread, compare: run seeds 0..N-1 (default 5 for spread, 10 for compare)")
     add_scheduler_arg(p)
     add_ga_args(p)
     p.add_argument("--study", help="figures: use the re-tuned gains of this study folder instead of the paper's")

@@ -64,6 +64,10 @@ class TunerNode(Node):
         from .tune import progress_printer, tune
         p = lambda n: self.get_parameter(n).value  # noqa: E731
         loop, _ = loop_from_params(p("params_file"))
+        if p("cost"):  # the cost beyond the plant's divergence bound (ncs launch tune passes the command line's)
+            import json
+            from dataclasses import replace
+            loop = loop.replace(cost=replace(loop.cost, **json.loads(p("cost"))))
         b = list(p("bounds"))
         bounds = np.array(b).reshape(-1, 2) if len(b) > 1 else None
         prob = DistributedProblem(loop, p("controller"), bounds=bounds, repeats=p("repeats"), seed=p("seed"))
@@ -79,9 +83,9 @@ class TunerNode(Node):
         from ncs_core.fileio import dump_json
         dump_json(out / "result.json", {"runtime": "ros2", **rep.to_dict()})  # atomic, fsync'd, strict JSON
         mu, lo, hi = rep.J()
-        if mu >= loop.cost.penalty:  # J >= penalty: it diverged (ncs_engine.cost); not a tuned controller
+        if mu >= loop.penalty:  # J >= penalty P: it diverged (ncs_engine.cost); not a tuned controller
             print(f"tuner: no stabilising controller found: the best candidate {rep.x.tolist()} diverged on its "
-                  f"re-evaluation seeds (J {mu:.4f} >= the divergence penalty {loop.cost.penalty:g}); try more "
+                  f"re-evaluation seeds (J {mu:.4f} >= the divergence penalty {loop.penalty:g}); try more "
                   f"generations, a larger population or other bounds", flush=True)
             return False
         print(f"tuner: best {rep.x.tolist()}  J {mu:.4f} [{lo:.4f}, {hi:.4f}]", flush=True)

@@ -3,6 +3,9 @@
 ``ncs study paper --out DIR`` (``--quick`` for a small budget). Each run is written to
 ``DIR/runs/<key>.json`` when it finishes (atomically) and checkpointed every generation under
 ``DIR/checkpoints/``, so a killed study resumes where it stopped and yields the same report.
+``ncs study spread`` repeats runs with several run seeds; ``ncs study compare`` tunes Tables 3 and
+4 with every algorithm over run seeds and judges "DE beats GA" by rank tests (:mod:`ncs_tuner.compare`).
+Every search of a study gets the same evaluation budget (:meth:`Budget.search`).
 """
 from __future__ import annotations
 
@@ -23,17 +26,27 @@ from ncs_engine import LoopSpec, simulate
 from ncs_netem import NetworkSpec
 from ncs_plant import TransferFunction
 
+from .checkpoint import CheckpointError
 from .cluster import Progress, default_jobs, run_tasks
+from .compare import ALPHA, box_plot, holm, rank_test, summarise, verdict
 from .ga import CROSSOVERS, MUTATIONS, RESTART, resolve_mutation_scale
 from .problem import LUMPED_CHECK, REEVAL, TuningProblem
-from .tune import REEVAL_SEEDS, SELECT_SEEDS, TuneReport, progress_printer, tune
+from .tune import (REEVAL_SEEDS, SCIPY, SELECT_SEEDS, TuneReport, algorithm_name, generations_for,
+                   progress_printer, search_evaluations, tune)
 
 DE_NAMES = ("DE/rand/1", "DE/local-to-best/1", "DE/best/1 with jitter", "DE/rand/1 with per-vector-dither",
             "DE/rand/1 with per-generation-dither")
 ALL_ALGS = DE_NAMES + ("GA",)
+#: The peer rows beside the paper's in Tables 2-4: CMA-ES and scipy's differential_evolution with
+#: its defaults (best1bin) and with the paper's rand1bin ("scipy"), at the DE rows' evaluation budget.
+PEERS = ("CMA-ES", "scipy-best1bin", "scipy")
+#: Every algorithm ``ncs study compare`` runs on the rows of Tables 3 and 4.
+COMPARED = ALL_ALGS + PEERS
+#: Version of a run record's content (the equal-budget rule, the loop's own divergence penalty): a
+#: record of another version is recomputed, not reused.
+RECORD_VERSION = 2
 #: Lumped static delay for Table 1's second row: the plant's 0.2 s plus both paths' delay bound.
 LUMPED_DELAY = 0.2 + 0.1 + 0.1
-PENALTY = 1e5  # CostSpec's default: a J at or above it comes from a diverged run
 #: Fidelity tolerance of the re-tuned FOPID rows against the paper's (issue #2's model tolerances)
 FIDELITY = {"Table 3": 0.03, "Table 4": 0.05}
 
@@ -49,10 +62,29 @@ class Budget:
     ga_mutation: str = MUTATIONS[0]    # are MATLAB's unconstrained defaults
     ga_mutation_scale: float | None = None  # None: the mutation's own default (ga.MUTATION_SCALES)
     ga_restart: float = RESTART        # the GA's restart threshold (0: none)
-    #: The paper's scheme: a DE target (a GA elite) keeps the score it was accepted with, so every
-    #: algorithm spends pop x (1 + generations) evaluations, as in the paper. ``ncs tune`` pairs by
-    #: default (docs/tuning.md, "Like with like": at equal budget pairing costs DE half its generations).
+    #: The paper's scheme: a DE target (a GA elite) keeps the score it was accepted with (DE then
+    #: spends pop x (1 + generations) evaluations, as in the paper). ``ncs tune`` pairs by default
+    #: (docs/tuning.md, "Like with like": at equal budget pairing costs DE half its generations).
     paired: bool = False
+
+    @property
+    def evaluations(self) -> int:
+        """The evaluation budget of every search: ``pop_size x (1 + generations)`` (unpaired DE's)."""
+        return self.pop_size * (1 + self.generations)
+
+    def search(self, algorithm: str) -> tuple[int, int]:
+        """``(generations, max_evals)`` of ``algorithm``'s search at the equal budget
+        :attr:`evaluations`: the generations that fit in it (:func:`ncs_tuner.tune.generations_for`;
+        unpaired DE, CMA-ES and scipy spend ``pop_size`` per generation, so ``generations``; the
+        GA's two elites keep their scores, so it spends ``pop_size - 2`` and runs more generations;
+        paired DE spends ``2 pop_size`` and runs half)."""
+        return generations_for(algorithm, self.pop_size, self.evaluations, paired=self.paired), self.evaluations
+
+    def spent(self, algorithm: str) -> int:
+        """Evaluations ``algorithm``'s search spends (at most :attr:`evaluations`, short by less than
+        one generation's cost)."""
+        g, e = self.search(algorithm)
+        return search_evaluations(algorithm, self.pop_size, g, paired=self.paired, max_evals=e)
 
     def ga_options(self) -> dict:
         """The GA's keyword arguments for :func:`ncs_tuner.tune`."""
@@ -87,7 +119,8 @@ def _key(*parts: str) -> str:
 
 
 def paper_runs(tables: dict) -> list[Run]:
-    """Every tuning the paper reports, plus the PID search on P2 and the scipy baseline."""
+    """Every tuning the paper reports, the PID search on P2, and the peer rows (:data:`PEERS`)
+    beside the paper's algorithms in Tables 2-4."""
     t1 = tables["table1_P1_PID_GA"]
     runs = [Run("t1_no_network", "Table 1", "GA", "P1", False, "pid", t1["without_network"]),
             Run("t1_static_delay", "Table 1", "GA", "P1", False, "pid", t1["static_delay"], lumped=True)]
@@ -103,6 +136,9 @@ def paper_runs(tables: dict) -> list[Run]:
         for ctrl in ("PID", "FOPID"):
             runs.append(Run(_key("t5", plant, ctrl), "Table 5", "GA", plant, True, ctrl.lower(), t5[plant][ctrl]))
     for table, plant, ctrl in (("Table 2", "P1", "pid"), ("Table 3", "P1", "fopid"), ("Table 4", "P2", "fopid")):
+        t = table.split()[-1]
+        runs.append(Run(_key("t" + t, "CMA-ES"), table, "CMA-ES", plant, True, ctrl, None))
+        runs.append(Run(_key("t" + t, "scipy-best1bin"), table, "scipy-best1bin", plant, True, ctrl, None))
         runs.append(Run(_key("baseline", table, ctrl), table, "scipy", plant, True, ctrl, None))
     return runs
 
@@ -128,15 +164,28 @@ def execute(run: Run, budget: Budget, out: Path, seed: int = 0, verbose: bool = 
               f"{', lumped delay' if run.lumped else ''}{', network' if run.network and not run.lumped else ''})",
               file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    rep: TuneReport = tune(problem, run.algorithm, pop_size=budget.pop_size, generations=budget.generations,
-                           seed=seed, reeval_seeds=budget.reeval_seeds, select_seeds=budget.select_seeds,
-                           **(budget.ga_options() if run.algorithm == "GA" else {}),
-                           **({} if run.algorithm == "scipy" else {"paired": budget.paired}),
-                           checkpoint=None if run.algorithm == "scipy" else out / "checkpoints" / f"{run.key}.ckpt",
-                           callback=progress_printer(every=max(1, budget.generations // 4)) if verbose else None)
+    generations, max_evals = budget.search(run.algorithm)  # every algorithm: the same evaluation budget
+    scipy = run.algorithm in SCIPY
+    ckpt = None if scipy else out / "checkpoints" / f"{run.key}.ckpt"
+
+    def search() -> TuneReport:
+        return tune(problem, run.algorithm, pop_size=budget.pop_size, generations=generations,
+                    max_evals=max_evals, seed=seed, reeval_seeds=budget.reeval_seeds,
+                    select_seeds=budget.select_seeds, **(budget.ga_options() if run.algorithm == "GA" else {}),
+                    **({} if scipy else {"paired": budget.paired}), checkpoint=ckpt,
+                    callback=progress_printer(every=max(1, generations // 4)) if verbose else None)
+    try:
+        rep = search()
+    except CheckpointError as exc:  # a checkpoint of other settings (an earlier budget or cost): it only saves
+        if ckpt is None or not ckpt.exists() or "config hash" not in str(exc):  # time, so the run starts over
+            raise                                                               # (a damaged one stays an error)
+        print(f"ncs study: {exc}; starting run {run.key} over", file=sys.stderr, flush=True)
+        ckpt.unlink()
+        rep = search()
     rec = {"key": run.key, "table": run.table, "algorithm": run.algorithm, "plant": run.plant,
            "controller": run.controller, "network": run.network, "lumped": run.lumped, "paper": run.paper,
-           "budget": budget.__dict__, "seed": seed, "wall_s": time.perf_counter() - t0, **rep.to_dict()}
+           "budget": budget.__dict__, "seed": seed, "version": RECORD_VERSION, "max_evals": max_evals,
+           "penalty": run.loop().penalty, "wall_s": time.perf_counter() - t0, **rep.to_dict()}
     if run.lumped:  # the lumped-tuned PID, run over the real stochastic network (Fig. 5's point)
         J = simulate(LoopSpec.paper("P1"), rep.x, problem.seeds(LUMPED_CHECK, 0, budget.reeval_seeds),
                      full_metrics=False).J
@@ -162,7 +211,7 @@ def _finished(run: Run, budget: Budget, out: Path, seed: int) -> dict | None:
         except NCSFileError as exc:  # a damaged record can be recomputed: say so, and do it
             print(f"ncs study: {exc}; recomputing run {run.key}", file=sys.stderr, flush=True)
             return None
-        if rec.get("budget") == budget.__dict__ and rec.get("seed") == seed:
+        if rec.get("budget") == budget.__dict__ and rec.get("seed") == seed and rec.get("version") == RECORD_VERSION:
             return rec
     return None
 
@@ -186,11 +235,23 @@ def _cost_estimate(run: Run) -> float:
     return (1.0 if small else 2.0) * (1.4 if run.controller == "fopid" else 1.0)
 
 
-def _execute_all(tasks: list[tuple], jobs: int, scheduler: str | None = None) -> list[dict]:
+def _execute_all(tasks: list[tuple], jobs: int, scheduler: str | None = None,
+                 label: str | None = None) -> list[dict]:
     """:func:`execute` of every ``(run, budget, out, seed, verbose)``, ``jobs`` at once in
     worker processes (or on the Dask cluster at ``scheduler``), longest first (so that no long run
-    starts last and leaves a core idle); the records keep the tasks' order."""
+    starts last and leaves a core idle); the records keep the tasks' order. ``label``: print the
+    progress (runs done, pace, time left) under that name."""
     order = sorted(range(len(tasks)), key=lambda i: -_cost_estimate(tasks[i][0]))
+    if scheduler is None and label is not None:  # finished runs loaded here, the rest run with a progress line
+        records = [_finished(t[0], t[1], t[2], t[3]) for t in tasks]
+        todo = [i for i, r in enumerate(records) if r is None]
+        prog = Progress(label, len(tasks), reused=len(tasks) - len(todo), unit="runs")
+        rank = {i: r for r, i in enumerate(order)}
+        done = run_tasks(execute, [tasks[i] for i in todo], jobs=jobs, progress=prog,
+                         order=sorted(range(len(todo)), key=lambda j: rank[todo[j]]))
+        for i, rec in zip(todo, done):
+            records[i] = rec
+        return records
     if scheduler is None:
         if jobs <= 1:
             return [execute(*t) for t in tasks]
@@ -289,6 +350,172 @@ def seed_spread(out: str | Path, only: list[str], seeds: int = 5, quick: bool = 
     return {"rows": rows, "wall_s": wall, "jobs": jobs}
 
 
+#: The tables ``ncs study compare`` runs with every algorithm, and their loops in words.
+COMPARE_TABLES = {"Table 3": "P1, FOPID, the paper's network", "Table 4": "P2, FOPID, the paper's network"}
+DE_GA_CLAIM = "DE variants find lower J than GA (over run seeds, Mann-Whitney U)"
+#: How the compare report names the scipy rows (``ncs tune``'s algorithm names are the records').
+_SHOWN = {"scipy": "scipy rand1bin (`scipy`)", "scipy-best1bin": "scipy best1bin (`scipy-best1bin`)"}
+
+
+def _shown(alg: str) -> str:
+    return _SHOWN.get(alg, alg)
+
+
+def compare_study(out: str | Path, seeds: int = 10, quick: bool = False, jobs: int | None = None,
+                  tables: dict | None = None, verbose: bool = False, budget: Budget | None = None,
+                  ga: dict | None = None, scheduler: str | None = None,
+                  algorithms: tuple[str, ...] | None = None, alpha: float = ALPHA) -> dict:
+    """The rows of Tables 3 and 4 tuned by every algorithm over run seeds, compared by rank tests.
+
+    Every algorithm of :data:`COMPARED` (the five DE variants, the GA, CMA-ES, scipy best1bin and
+    rand1bin; or ``algorithms``) tunes each table's loop with run seeds 0..``seeds``-1 at the same
+    evaluation budget (:meth:`Budget.search`); a run seed fixes the optimiser's generator and every
+    episode seed, so seed 0 is the study's run. Each run's record is written atomically to
+    ``out/seed_K/runs/<key>.json`` when it finishes (and checkpointed every generation), so a killed
+    compare resumes and finished runs are not run again.
+
+    Writes ``compare.md`` (per table: median, IQR and range of the re-evaluated J per algorithm,
+    Mann-Whitney U p and rank-biserial r of each DE variant against the GA (Holm-adjusted over the
+    five), all DE runs pooled against the GA (the verdict on the paper's claim), and the algorithm
+    with the lowest median against each other one (Holm-adjusted)), ``compare.json`` and box plots
+    ``compare_table_3.png``, ``compare_table_4.png``.
+
+    Returns
+    -------
+    dict
+        ``records``, ``tables`` (the analysis of each table, :func:`compare_records`), ``claims``,
+        ``wall_s``, ``jobs``.
+    """
+    out = Path(out)
+    tables = tables if tables is not None else load_tables()
+    budget = budget or (Budget.quick(**(ga or {})) if quick else Budget(**(ga or {})))
+    seeds = _integer("seeds", seeds, lo=2)
+    algs = COMPARED if algorithms is None else tuple(algorithm_name(a) for a in algorithms)
+    runs = [r for r in paper_runs(tables) if r.table in COMPARE_TABLES and r.algorithm in algs]
+    if "GA" not in algs or not any(a in DE_NAMES for a in algs):
+        raise NCSValueError("algorithms", "the GA and at least one DE variant (the claim compares them)", list(algs))
+    jobs = min(len(runs) * seeds, default_jobs() if jobs is None else _integer("jobs", jobs, lo=1))
+    tasks = [(r, budget, out / f"seed_{k}", k, verbose) for r in runs for k in range(seeds)]
+    t0 = time.perf_counter()
+    records = _execute_all(tasks, jobs, scheduler, label="compare")
+    wall = time.perf_counter() - t0
+    analysis = {t: compare_records([r for r in records if r["table"] == t], alpha) for t in COMPARE_TABLES}
+    claims = [a["claim"] for a in analysis.values()]
+    write_compare_report(out, analysis, budget, seeds, wall, alpha)
+    return {"records": records, "tables": analysis, "claims": claims, "wall_s": wall, "jobs": jobs}
+
+
+def compare_records(records: list[dict], alpha: float = ALPHA) -> dict:
+    """The rank tests of one table's records (one per algorithm and run seed).
+
+    Returns
+    -------
+    dict
+        ``table``; ``rows``: per algorithm (in :data:`COMPARED`'s order) its J per seed, their
+        :class:`~ncs_tuner.compare.Summary`, the runs whose controller diverged on a report seed,
+        the evaluations spent and the median wall time; ``de_vs_ga``: per DE variant the
+        :class:`~ncs_tuner.compare.RankTest` against the GA, its Holm-adjusted p and verdict;
+        ``pooled``: every DE run against the GA; ``best``: the algorithm with the lowest median and
+        its tests against each other algorithm (Holm-adjusted); ``claim``: the verdict on the
+        paper's "DE beats GA" for this table, by the pooled test.
+    """
+    table = records[0]["table"]
+    algs = [a for a in COMPARED if any(r["algorithm"] == a for r in records)]
+    by = {a: sorted((r for r in records if r["algorithm"] == a), key=lambda r: r["seed"]) for a in algs}
+    J = {a: [float(r["J_reeval"]) for r in by[a]] for a in algs}
+    failed = {a: all(diverged(r) for r in by[a]) for a in algs}
+    rows = [{"algorithm": a, "seeds": [r["seed"] for r in by[a]], "J": J[a], "summary": summarise(J[a]).to_dict(),
+             "diverged": [diverged(r) for r in by[a]], "diverged_runs": sum(diverged(r) for r in by[a]),
+             "nfev": sorted({int(r["nfev"]) for r in by[a]}),
+             "wall_s": float(np.median([r["wall_s"] for r in by[a]]))} for a in algs]
+    des = [a for a in algs if a in DE_NAMES]
+    tests = [rank_test(J[a], J["GA"]) for a in des]
+    adj = holm([t.p for t in tests])
+    de_vs_ga = [{"algorithm": a, "test": t.to_dict(), "p_holm": q,
+                 "verdict": verdict(t, q, alpha, a, "GA", failed[a] and failed["GA"])}
+                for a, t, q in zip(des, tests, adj)]
+    pool = [j for a in des for j in J[a]]
+    pt = rank_test(pool, J["GA"])
+    pooled = {"test": pt.to_dict(), "verdict": verdict(pt, None, alpha, "DE", "GA",
+                                                       all(failed[a] for a in des) and failed["GA"])}
+    best = min(algs, key=lambda a: (summarise(J[a]).median, algs.index(a)))
+    rest = [a for a in algs if a != best]
+    bt = [rank_test(J[best], J[a]) for a in rest]
+    badj = holm([t.p for t in bt]) if bt else []
+    best_vs = [{"algorithm": a, "test": t.to_dict(), "p_holm": q,
+                "verdict": verdict(t, q, alpha, best, a, failed[best] and failed[a])}
+               for a, t, q in zip(rest, bt, badj)]
+    n_sig = sum(d["verdict"].startswith("supported") for d in de_vs_ga)
+    claim = {"claim": DE_GA_CLAIM, "where": table,
+             "measured": f"all {len(pool)} DE runs ({len(des)} variants) vs {len(J['GA'])} GA runs: median J "
+                         f"{pt.median_a:.4g} vs {pt.median_b:.4g}, Mann-Whitney p = {pt.p:.3g}, rank-biserial "
+                         f"r = {pt.r:+.2f}; {n_sig} of {len(des)} variants alone significantly lower than the GA "
+                         f"(Holm-adjusted p < {alpha:g})",
+             "verdict": pooled["verdict"].split(" (")[0]}
+    return {"table": table, "rows": rows, "de_vs_ga": de_vs_ga, "pooled": pooled,
+            "best": {"algorithm": best, "vs": best_vs}, "claim": claim}
+
+
+def write_compare_report(out: Path, analysis: dict, budget: Budget, seeds: int, wall: float,
+                         alpha: float = ALPHA) -> None:
+    """``compare.md``, ``compare.json`` and one box plot per table (PNG) in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    lines = ["# The tuners compared over run seeds: Tables 3 and 4", "",
+             f"Every algorithm tunes each table's loop once per run seed 0-{seeds - 1} (seed 0 is `ncs study paper`'s "
+             f"run; a run seed fixes the optimiser's generator and every episode seed). " + budget_text(budget)
+             + f" J is each run's chosen controller's mean J on its {budget.reeval_seeds} fresh report seeds; a run "
+             f"counts as diverged when that controller diverged (t_diverged >= 0) on any of them (its J then "
+             f"carries the loop's divergence penalty). Wall time {wall:.1f} s (finished runs are reused when a "
+             f"compare resumes).", "",
+             f"Tests: two-sided Mann-Whitney U (scipy.stats.mannwhitneyu); effect size the rank-biserial r = "
+             f"1 - 2U/(n1 n2), r > 0 when the first tends to the lower J (r = 1: every run of it below every run "
+             f"of the other); Holm's adjustment over each family of tests; level {alpha:g}. A verdict is "
+             f"'inconclusive' when the sample sizes cannot reach p < {alpha:g} or every run of both diverged.", ""]
+    out_json = {"budget": budget.__dict__, "seeds": seeds, "wall_s": wall, "alpha": alpha, "tables": {}}
+    for table, a in analysis.items():
+        lines += [f"## {table} ({COMPARE_TABLES.get(table, '')})", "",
+                  "| algorithm | runs | median J | IQR (q25-q75) | min-max | diverged runs | evaluations | "
+                  "median wall/run [s] |", "|---|---|---|---|---|---|---|---|"]
+        for r in a["rows"]:
+            m = r["summary"]
+            lines.append(f"| {_shown(r['algorithm'])} | {m['n']} | {m['median']:.4g} | {m['q25']:.4g}-{m['q75']:.4g} | "
+                         f"{m['min']:.4g}-{m['max']:.4g} | {r['diverged_runs']} of {m['n']} | "
+                         f"{'/'.join(map(str, r['nfev']))} | {r['wall_s']:.2f} |")
+        png = box_plot([(f"{table}: re-evaluated J over run seeds 0-{seeds - 1} (whiskers: min-max)",
+                         {_shown(r["algorithm"]).split(" (")[0]: r["J"] for r in a["rows"]},
+                         {_shown(r["algorithm"]).split(" (")[0]: r["diverged"] for r in a["rows"]})],
+                       out / f"compare_{table.lower().replace(' ', '_')}.png")
+        lines += ["", f"![{table}: box plots]({png.name})", "",
+                  f"DE against the GA (each variant; Holm over the {len(a['de_vs_ga'])}; all DE runs pooled):", "",
+                  "| DE | median J | GA median J | U | p | p (Holm) | r | verdict |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for d in a["de_vs_ga"] + [{"algorithm": "all DE runs pooled", **a["pooled"], "p_holm": None}]:
+            t = d["test"]
+            lines.append(f"| {d['algorithm']} | {t['median_a']:.4g} | {t['median_b']:.4g} | {t['U']:g} | "
+                         f"{t['p']:.3g} | "
+                         f"{'-' if d['p_holm'] is None else format(d['p_holm'], '.3g')} | {t['r']:+.2f} | "
+                         f"{d['verdict'].split(' (')[0]} |")
+        b = a["best"]
+        lines += ["", f"The lowest median, {_shown(b['algorithm'])}, against each other algorithm (Holm over the "
+                      f"{len(b['vs'])}):", "",
+                  f"| other | its median J | U | p | p (Holm) | r | {_shown(b['algorithm'])} lower? |",
+                  "|---|---|---|---|---|---|---|"]
+        for d in b["vs"]:
+            t = d["test"]
+            lines.append(f"| {_shown(d['algorithm'])} | {t['median_b']:.4g} | {t['U']:g} | {t['p']:.3g} | "
+                         f"{d['p_holm']:.3g} | "
+                         f"{t['r']:+.2f} | {d['verdict'].split(' (')[0]} |")
+        lines.append("")
+        out_json["tables"][table] = a
+    lines += ["## The paper's claim, checked", "", "| claim | where | measured | verdict |", "|---|---|---|---|"]
+    for a in analysis.values():
+        c = a["claim"]
+        lines.append(f"| {c['claim']} | {c['where']} | {c['measured']} | {c['verdict']} |")
+    lines.append("")
+    _atomic_write(out / "compare.md", "\n".join(lines))
+    dump_json(out / "compare.json", out_json)
+
+
 def load_tables(path: str | Path | None = None) -> dict:
     """The paper's numbers.
 
@@ -313,6 +540,17 @@ def _by(records, **kw):
     return [r for r in records if all(r.get(k) == v for k, v in kw.items())]
 
 
+def diverged(rec: dict) -> bool:
+    """A run's chosen controller diverged (t_diverged >= 0) on at least one of its fresh report
+    seeds (``diverged_fraction`` > 0): its mean J then carries the loop's penalty (``LoopSpec.
+    penalty``, far above any J of a loop that stays bounded), so it ranks divergence, not control."""
+    return float(rec.get("diverged_fraction", 0.0)) > 0.0
+
+
+def _pct(rec: dict) -> str:
+    return f"{100 * float(rec.get('diverged_fraction', 0.0)):.0f}%"
+
+
 def check_claims(records: list[dict], budget: Budget) -> list[dict]:
     out = []
     # 1. DE beats GA, per table
@@ -328,21 +566,23 @@ def check_claims(records: list[dict], budget: Budget) -> list[dict]:
         g = ga[0]
         n_better = sum(r["J_reeval"] < g["J_reeval"] for r in de)
         sig = best["J_reeval_ci"][1] < g["J_reeval_ci"][0]
-        penal = best["J_reeval"] >= PENALTY and g["J_reeval"] >= PENALTY
+        penal = diverged(best) and diverged(g)
         out.append({"claim": "DE variants find lower J than GA (Tables 2-4)", "where": table,
                     "measured": f"best DE ({best['algorithm']}) J = {best['J_reeval']:.3f} "
                                 f"[{best['J_reeval_ci'][0]:.3f}, {best['J_reeval_ci'][1]:.3f}] vs GA "
                                 f"{g['J_reeval']:.3f} [{g['J_reeval_ci'][0]:.3f}, {g['J_reeval_ci'][1]:.3f}]; "
                                 f"{n_better} of {len(de)} DE variants below GA (re-evaluated on "
-                                f"{budget.reeval_seeds} fresh seeds)",
-                    "verdict": "inconclusive: every candidate diverged (budget too small)" if penal else
+                                f"{budget.reeval_seeds} fresh seeds; one run each: judged over run seeds by a "
+                                f"rank test in `ncs study compare`)",
+                    "verdict": f"inconclusive: the best DE and the GA both diverged ({_pct(best)} and "
+                               f"{_pct(g)} of the fresh seeds; budget too small)" if penal else
                     ("supported" + (" (CIs separate)" if sig else " (CIs overlap)")) if n_better
                     else "not supported"})
     # 2. no stabilising PID for P2
     pid = _by(records, key="t4_pid_search")
     if pid:
         r = pid[0]
-        unstable = r["J_reeval"] >= 1e5 or r.get("diverged_fraction", 0) > 0
+        unstable = diverged(r)
         fop = [x for x in _by(records, table="Table 4") if x["algorithm"] in ALL_ALGS]
         fbest = min(fop, key=lambda x: x["J_reeval"]) if fop else None
         out.append({"claim": "For P2 no stabilising PID exists under 0.1 s delay and 10% drop; FOPID stabilises it",
@@ -353,13 +593,13 @@ def check_claims(records: list[dict], budget: Budget) -> list[dict]:
                                 + (f"; best FOPID J = {fbest['J_reeval']:.2f}, diverged in "
                                    f"{100 * fbest.get('diverged_fraction', 0):.0f}%" if fbest else ""),
                     "verdict": ("inconclusive: the FOPID search diverged too (budget too small)"
-                                if fbest is not None and fbest["J_reeval"] >= PENALTY else
+                                if fbest is not None and diverged(fbest) else
                                 "supported" if unstable else "not supported: the search found a stabilising PID")})
     # 3. FOPTD: derivative action near zero
     t5 = _by(records, table="Table 5")
     if t5:
         parts, ok = [], True
-        diverged = [r for r in t5 if r["J_reeval"] >= PENALTY or r.get("diverged_fraction", 0) > 0]
+        bad = [r for r in t5 if diverged(r)]
         for r in t5:
             x = r["x"]
             kd, kp, ki = x[2], x[0], x[1]
@@ -371,8 +611,8 @@ def check_claims(records: list[dict], budget: Budget) -> list[dict]:
         out.append({"claim": "For FOPTD plants the optimum is PI / FOPI: derivative action near zero (Table 5)",
                     "where": "Table 5", "measured": "; ".join(parts) +
                     " -- 'near zero' taken as Kd <= 0.1 max(Kp, Ki) or mu <= 0.2",
-                    "verdict": (f"inconclusive: {len(diverged)} of {len(t5)} tuned loops diverged (budget too small)"
-                                if diverged else "supported" if ok else "not supported for every row")})
+                    "verdict": (f"inconclusive: {len(bad)} of {len(t5)} tuned loops diverged (budget too small)"
+                                if bad else "supported" if ok else "not supported for every row")})
     # 4. fidelity of the FOPID rows: row by row against the paper's number, and like for like
     #    against the paper's own gains re-evaluated on the same fresh seeds
     for table, tol in FIDELITY.items():
@@ -389,7 +629,9 @@ def check_claims(records: list[dict], budget: Budget) -> list[dict]:
                     f"; like for like (same {budget.reeval_seeds} fresh seeds) the re-tuned controller beats the "
                     f"paper's own gains in {n_ok} of {len(like)} rows (" + ", ".join(
                         f"{a} {j:.3f} vs {pj:.3f}" for a, j, pj in like) + ")",
-                    "verdict": ("supported" if not over else
+                    "verdict": (f"inconclusive: {len(bad)} of {len(rows)} re-tuned rows diverged (budget too small)"
+                                if (bad := [r["algorithm"] for r in rows if diverged(r)]) else
+                                "supported" if not over else
                                 f"not within {tol:.0%} for {', '.join(over)}: the paper's J_min is an in-search "
                                 "minimum (biased low) while ours is re-evaluated on fresh seeds")})
     # 5. lumped static-delay tuning over the real network
@@ -412,14 +654,29 @@ def _fmt(x, nd=4):
     return "[" + ", ".join(f"{v:.{nd}f}" for v in x) + "]"
 
 
+def budget_text(budget: Budget) -> str:
+    """The equal-budget accounting of a study, in one paragraph."""
+    groups = {f"DE ({'paired' if budget.paired else 'unpaired'})": "DE/rand/1", "the GA": "GA", "CMA-ES": "CMA-ES",
+              "scipy": "scipy"}
+    per = "; ".join(f"{name} {budget.search(alg)[0]} generations, {budget.spent(alg)} evaluations"
+                    for name, alg in groups.items())
+    return (f"Budget per run: population {budget.pop_size}, {budget.repeats} episodes per evaluation (common random "
+            f"numbers per generation), and the same search budget for every algorithm: {budget.evaluations} "
+            f"evaluations ({budget.evaluations * budget.repeats} episodes) = population x (1 + {budget.generations}); "
+            f"each runs the generations that fit ({per}; "
+            + ("DE re-scores its targets and the GA its elites every generation"
+               if budget.paired else f"the GA's two elites keep their scores, so its generation costs "
+                                     f"{budget.pop_size - 2} evaluations")
+            + "). After the search every run spends "
+            f"the same: the controller is chosen among every distinct member of the final population on "
+            f"{budget.select_seeds} selection seeds and reported (with its runners-up) on {budget.reeval_seeds} "
+            f"further fresh seeds.")
+
+
 def write_report(out: Path, records: list[dict], claims: list[dict], budget: Budget, wall: float) -> None:
     out.mkdir(parents=True, exist_ok=True)
     lines = ["# Paper study: Tables 1-5 re-tuned", "",
-             f"Budget per run: population {budget.pop_size}, {budget.generations} generations, "
-             f"{budget.repeats} episodes per evaluation (common random numbers per generation); the controller is chosen "
-             f"among every distinct member of the final population on {budget.select_seeds} selection seeds and "
-             f"reported (with its runners-up) on {budget.reeval_seeds} further fresh seeds. Wall time {wall:.1f} s "
-             f"(finished runs are reused when a study resumes).", "",
+             budget_text(budget) + f" Wall time {wall:.1f} s (finished runs are reused when a study resumes).", "",
              "`J search` is the lowest noisy mean J the search saw (what the paper reports as J_min, biased "
              "low); `J re-evaluated` is the chosen controller's mean J on fresh seeds with its 95% CI; "
              "`paper params on our model` is the paper's own controller's mean J on the same fresh seeds.", ""]

@@ -289,7 +289,7 @@ def does_nothing(problem: TuningProblem, x: np.ndarray, J_mean: float) -> str | 
     :data:`FLAT_CHECK_SEEDS` recorded episodes.
     """
     x = np.asarray(x, float)
-    pen = problem.loop.cost.penalty
+    pen = problem.loop.penalty
     if np.all(x[:3] == 0.0):
         return (f"the best candidate {x.tolist()} has all-zero gains (Kp = Ki = Kd = 0: the loop is left open, "
                 f"J {J_mean:.4f}); try more generations, a larger population or other bounds")
