@@ -217,6 +217,10 @@ def test_launch_tune_runs(tmp_path):
     r = run_scenario("tune", tmp_path, timeout=600)
     assert r["exit"] == 0, r["lines"]
     assert r["result"] and r["result"]["runtime"] == "ros2" and len(r["result"]["history"]) == 3
+    resp = r["result"]["response"]  # the chosen controller on the report seeds, scored from its recording
+    assert resp["J_mean"] == pytest.approx(r["result"]["fun"], rel=1e-12), (resp, r["result"]["fun"])
+    assert resp["episodes"] == 2 and 0.0 <= resp["overshoot"] and resp["peak_u"] > 0, resp
+    assert any(ln.startswith("tuner: best") and "peak |u|" in ln for ln in r["lines"]), r["lines"]
 
 
 @needs_netns

@@ -179,7 +179,7 @@ def _cmd_launch(a: argparse.Namespace) -> int:
         print(f"overruns: {rec['overruns']} of {rec['instants']} instants (per node: {per})")
     ci = f"  95% CI [{lo:.6f}, {hi:.6f}]" if lanes > 1 else ""
     print(f"J from the MCAP recording: {mu:.6f}{ci}   ({rec['path']}; seeds {a.seed0}..{a.seed0 + lanes - 1})")
-    from ncs_engine.cli import format_response, response_summary
+    from ncs_engine.result import format_response, response_summary
     print(format_response(response_summary(sc["metrics"], sc["loop"])))
     b = simulate(loop, P, seeds)
     rel = float(np.max(np.abs(sc["J"] - b.J) / np.abs(b.J)))

@@ -19,8 +19,7 @@ from ncs_core.fileio import OutputLock, command_line, dump_json
 from . import cli_common
 from .cli_common import add_loop_args, given, loop_from_args
 from .engine import SEED_LIMIT, as_params, check_resources, controllers_for, simulate
-from .result import mean_ci
-from .result import response_summary as result_response_summary
+from .result import format_response, mean_ci, response_summary
 
 
 def report_non_finite(path: Path, bad: dict) -> None:
@@ -28,27 +27,6 @@ def report_non_finite(path: Path, bad: dict) -> None:
     if bad:
         print(f"  note: {path}: not a finite number, written as null (listed under \"non_finite\"): "
               + ", ".join(f"{k} = {v}" for k, v in bad.items()))
-
-
-def response_summary(b, loop=None) -> dict:
-    """:func:`ncs_engine.result.response_summary` of a batch (an :class:`EpisodeBatch`, or a
-    metrics table with its ``loop``), with the batch's mean J (``J_mean``)."""
-    m, loop = (b.metrics, b.loop) if loop is None else (np.asarray(b, float), loop)
-    return {**result_response_summary(m, loop), "J_mean": float(np.mean(m[:, 0]))}
-
-
-def format_response(r: dict) -> str:
-    """One line of :func:`response_summary` for the terminal."""
-    if np.isnan(r["peak_u"]):
-        return "  overshoot, settling time, peak |u|: none (every episode diverged)"
-    ns = f", {r['not_settled']} not settled by T" if r["not_settled"] else ""
-    st = "none settled by T" if np.isnan(r["settling_time"]) else f"{r['settling_time']:.3f} s{ns}"
-    ov = "n/a (setpoint 0)" if np.isnan(r["overshoot"]) else f"{100 * r['overshoot']:.2f} %"
-    inf = (f"; {r['infeasible']} of {r['episodes']} past a limit (J > B = {r['cost_bound']:.6g})"
-           if r["infeasible"] or r["limits"] else "")
-    inf += f"; {r['diverged']} of {r['episodes']} diverged" if r["diverged"] else ""
-    return (f"  overshoot {ov}, settling time {st}, peak |u| {r['peak_u']:.4g} (max {r['peak_u_max']:.4g}){inf}"
-            "   (means over the non-diverged)")
 
 
 def check_seed_range(first: int, n: int, first_opt: str = "--seed0", n_opt: str = "--seeds") -> None:

@@ -28,15 +28,17 @@ def _mean_of_known(x: np.ndarray) -> float:
     return float(x.mean()) if x.size else float("nan")
 
 
-def response_summary(metrics: np.ndarray, loop) -> dict:
-    """The response metrics of a metrics table (lanes, :data:`~ncs_engine.cost.METRIC_FIELDS`) over
-    its lanes that did not diverge: the mean ``overshoot`` (a fraction of |r|) and ``peak_u`` and
+def response_summary(metrics, loop=None) -> dict:
+    """The response metrics of a metrics table (lanes, :data:`~ncs_engine.cost.METRIC_FIELDS`) with
+    its ``loop``, or of an :class:`EpisodeBatch` (``loop`` None), over its lanes that did not
+    diverge: ``J_mean`` (over every lane), the mean ``overshoot`` (a fraction of |r|) and ``peak_u`` and
     the largest ``peak_u_max``; ``settled``, the fraction that settled within the horizon,
     ``not_settled`` how many did not, ``settling_time`` the mean over the settled ones and
     ``settling_time_median`` the median over all of them (``inf`` when half or more did not
     settle); ``infeasible``, how many broke a limit (``B < J``, :func:`ncs_engine.cost.finalise`),
     ``cost_bound`` B, ``limits`` whether the loop sets any, and ``episodes`` and ``diverged``
     (lanes). NaN where no lane has the value (J alone, or every lane diverged)."""
+    metrics, loop = (metrics.metrics, metrics.loop) if loop is None else (np.asarray(metrics, float), loop)
     col = {k: metrics[:, i] for i, k in enumerate(METRIC_FIELDS)}
     ok = col["t_diverged"] < 0
     pu = col["peak_u"][ok]
@@ -50,7 +52,21 @@ def response_summary(metrics: np.ndarray, loop) -> dict:
             "settling_time": float(st[settled].mean()) if settled.any() else float("nan"),
             "settling_time_median": float(np.median(st)) if st.size else float("nan"),
             "infeasible": int(np.sum(col["J"][ok] > B)), "cost_bound": B, "limits": bool(loop.cost.has_limits),
-            "episodes": int(ok.size), "diverged": int(np.sum(~ok))}
+            "episodes": int(ok.size), "diverged": int(np.sum(~ok)), "J_mean": float(np.mean(col["J"]))}
+
+
+def format_response(r: dict) -> str:
+    """One line of :func:`response_summary` for the terminal."""
+    if np.isnan(r["peak_u"]):
+        return "  overshoot, settling time, peak |u|: none (every episode diverged)"
+    ns = f", {r['not_settled']} not settled by T" if r["not_settled"] else ""
+    st = "none settled by T" if np.isnan(r["settling_time"]) else f"{r['settling_time']:.3f} s{ns}"
+    ov = "n/a (setpoint 0)" if np.isnan(r["overshoot"]) else f"{100 * r['overshoot']:.2f} %"
+    inf = (f"; {r['infeasible']} of {r['episodes']} past a limit (J > B = {r['cost_bound']:.6g})"
+           if r["infeasible"] or r["limits"] else "")
+    inf += f"; {r['diverged']} of {r['episodes']} diverged" if r["diverged"] else ""
+    return (f"  overshoot {ov}, settling time {st}, peak |u| {r['peak_u']:.4g} (max {r['peak_u_max']:.4g}){inf}"
+            "   (means over the non-diverged)")
 
 
 @dataclass

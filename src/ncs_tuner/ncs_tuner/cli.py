@@ -162,7 +162,7 @@ def _tune(a: argparse.Namespace, loop, name: str, problem: TuningProblem) -> int
     print(f"chosen among {rep.select_x.shape[0]} final candidates on {rep.select_J.shape[1]} selection seeds")
     print(f"J re-evaluated on {a.reeval_seeds} fresh seeds: {mu:.4f}  95% CI [{lo:.4f}, {hi:.4f}]")
     # the response metrics of the chosen controller on the re-evaluation's seeds (the same episodes)
-    from ncs_engine.cli import format_response, response_summary
+    from ncs_engine.result import format_response, response_summary
     resp = response_summary(simulate(loop, problem.params(rep.x), problem.seeds(REEVAL, 0, a.reeval_seeds)))
     print(format_response(resp).strip() + f" on the {a.reeval_seeds} re-evaluation seeds")
     print(f"J in search (the final population's best noisy value, biased low): {rep.result.fun:.4f}")

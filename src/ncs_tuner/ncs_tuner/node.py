@@ -23,11 +23,22 @@ class DistributedProblem(TuningProblem):
     driver = None
     block: int | str = "auto"
 
-    def _run(self, P: np.ndarray, seeds: np.ndarray, name: str) -> np.ndarray:
+    def _scored(self, P: np.ndarray, seeds: np.ndarray, name: str) -> dict:
         from ncs_bringup.score import score
         self.driver.set_controller(P)
         rec = self.driver.run_episode(seeds, self.loop.to_dict(), P, name=name, block=self.block)
-        return score(rec["path"])["J"]
+        return score(rec["path"])
+
+    def _run(self, P: np.ndarray, seeds: np.ndarray, name: str) -> np.ndarray:
+        return self._scored(P, seeds, name)["J"]
+
+    def response(self, x, n_seeds: int) -> dict:
+        """The chosen controller ``x`` on the report seeds (those of ``tune``'s re-evaluation):
+        :func:`ncs_engine.result.response_summary` of the scored episodes, as ``ncs tune`` gives."""
+        from ncs_engine.result import response_summary
+        s = self.seeds(REEVAL, 0, n_seeds)
+        sc = self._scored(np.repeat(self.params(np.atleast_2d(x)), n_seeds, axis=0), s, "response")
+        return response_summary(sc["metrics"], sc["loop"])
 
     def evaluate(self, X, generation):
         X = np.atleast_2d(np.asarray(X, float))
@@ -81,14 +92,16 @@ class TunerNode(Node):
                    checkpoint=out / "checkpoint.ckpt", reeval_seeds=p("reeval_seeds"),
                    callback=progress_printer(every=1))
         from ncs_core.fileio import dump_json
-        dump_json(out / "result.json", {"runtime": "ros2", **rep.to_dict()})  # atomic, fsync'd, strict JSON
+        from ncs_engine.result import format_response
+        resp = prob.response(rep.x, p("reeval_seeds"))
+        dump_json(out / "result.json", {"runtime": "ros2", **rep.to_dict(), "response": resp})  # atomic, strict JSON
         mu, lo, hi = rep.J()
         if mu >= loop.penalty:  # J >= penalty P: it diverged (ncs_engine.cost); not a tuned controller
             print(f"tuner: no stabilising controller found: the best candidate {rep.x.tolist()} diverged on its "
                   f"re-evaluation seeds (J {mu:.4f} >= the divergence penalty {loop.penalty:g}); try more "
                   f"generations, a larger population or other bounds", flush=True)
             return False
-        print(f"tuner: best {rep.x.tolist()}  J {mu:.4f} [{lo:.4f}, {hi:.4f}]", flush=True)
+        print(f"tuner: best {rep.x.tolist()}  J {mu:.4f} [{lo:.4f}, {hi:.4f}];{format_response(resp)}", flush=True)
         return True
 
 
