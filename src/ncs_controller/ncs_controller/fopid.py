@@ -447,8 +447,7 @@ class ControllerBank:
         if self.umax is None:
             self.x = x_next
             return v_out
-        umax = self.umax
-        u = np.where(v_out > umax, umax, np.where(v_out < -umax, -umax, v_out))
+        u = np.clip(v_out, -self.umax, self.umax)  # NaN stays NaN
         if self.anti_windup == "clamp":
             with np.errstate(invalid="ignore"):
                 hold = (u != v_out) & (e * v_out > 0.0)

@@ -20,7 +20,7 @@ from ncs_netem import path_arrays
 from ncs_netem.relay import Receiver, Relay
 from ncs_plant import PlantSimulator
 
-from .cost import METRIC_FIELDS, CostAccumulator, finalise, penalised
+from .cost import METRIC_FIELDS, CostAccumulator, finalise
 from .engine import as_params, as_seeds, controllers_for, discrete_plant
 from .loop import LoopSpec
 from .result import EpisodeBatch
@@ -51,16 +51,21 @@ def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> E
     us = np.full((L, K), np.nan)
     uas = np.full((L, K), np.nan)
     y_ticks = np.empty((L, m))
+
+    def stop(bad: np.ndarray, k: int) -> None:
+        """R1: the lanes ``bad`` diverged at instant ``k``; they stop, their plant at rest."""
+        t_div[bad] = k * g.Ts
+        alive[bad] = False
+        ys[bad, k] = np.nan
+        plant.x[bad] = 0.0
+        plant.reset_lanes(bad)
+
     for k in range(K):
         j0 = k * m
         y = plant.sample()
         bad = alive & ((np.abs(y) > loop.cost.divergence_bound) | ~np.isfinite(y))
         if bad.any():
-            t_div[bad] = k * g.Ts
-            alive &= ~bad
-            plant.x[bad] = 0.0
-            ctrl.x[bad] = 0.0
-            plant.reset_lanes(bad)
+            stop(bad, k)
         ys[alive, k] = y[alive]
         relay_sc.send(k, y)
         for pkt in relay_sc.due(j0):
@@ -69,11 +74,7 @@ def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> E
         u = np.where(alive, ctrl.step(e), 0.0)
         bad = alive & ~(np.abs(u) <= loop.cost.control_bound)  # R1 on the command
         if bad.any():
-            t_div[bad] = k * g.Ts
-            alive &= ~bad
-            ys[bad, k] = np.nan
-            plant.x[bad] = 0.0
-            plant.reset_lanes(bad)
+            stop(bad, k)
             u = np.where(alive, u, 0.0)
         ctrl.x[~alive] = 0.0
         us[alive, k] = u[alive]
@@ -104,9 +105,8 @@ def simulate_reference(loop: LoopSpec, params, seeds, record: bool = False) -> E
     metrics[:, i_div] = -1.0
     dead = ~alive
     metrics[dead] = np.nan
-    metrics[dead, 0] = penalised(loop, t_div[dead])
     metrics[dead, i_div] = t_div[dead]
-    finalise(metrics, loop)
+    finalise(metrics, loop)  # J of the diverged (R1), R2, the limits
     counts = np.zeros((L, 2, 5), np.int64)
     for pi, (rel, rx) in enumerate(((relay_sc, rx_ctrl), (relay_ca, rx_act))):
         for lane, sch in enumerate(rel.sched):

@@ -194,8 +194,7 @@ class PlantNode(Node):
         NaN). Then the next block's samples (the output of the periods advanced for them first)."""
         g = self.grid
         if self.umax is not None:
-            u = self.umax
-            held = np.where(held > u, u, np.where(held < -u, -u, held))
+            held = np.clip(held, -self.umax, self.umax)
         if self.dist is not None:
             jd, size = self.dist
             held = held + np.where(t0 + np.arange(held.shape[1]) >= jd, size, 0.0)
