@@ -8,6 +8,7 @@ beside ``--params-file``) is refused rather than silently dropped.
 from __future__ import annotations
 
 import argparse
+import contextlib
 
 from ncs_controller import OustaloupOptions
 from ncs_core import TimeGrid
@@ -242,17 +243,18 @@ def loop_from_args(a: argparse.Namespace) -> LoopSpec:
         return LoopSpec(plant, net, TimeGrid(a.Ts, a.h, a.horizon), a.setpoint, dist, cost, opts, sat)
 
 
-class _named_options:
+#: Loop fields whose errors :func:`_named_options` names by their option.
+_OPTION_ERRORS = {"divergence_bound", "control_bound", "penalty", "umax", "anti_windup", "overshoot_max",
+                  "settling_max", "settling_band", "w1", "w2", "w1, w2", "isco_signal", "setpoint"}
+
+
+@contextlib.contextmanager
+def _named_options():
     """Re-raise a cost or saturation error (``penalty: expected ...``) under its option (``--penalty``)."""
-
-    NAMES = {"divergence_bound", "control_bound", "penalty", "umax", "anti_windup", "overshoot_max", "settling_max",
-             "settling_band", "w1", "w2", "w1, w2", "isco_signal", "setpoint"}
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, typ, exc, tb):
-        if isinstance(exc, NCSValueError) and exc.name in self.NAMES:
-            flag = "/".join("--" + n.strip().replace("_", "-") for n in exc.name.split(","))
-            raise type(exc)(flag, exc.expected, exc.got) from None
-        return False
+    try:
+        yield
+    except NCSValueError as exc:
+        if exc.name not in _OPTION_ERRORS:
+            raise
+        flag = "/".join("--" + n.strip().replace("_", "-") for n in exc.name.split(","))
+        raise type(exc)(flag, exc.expected, exc.got) from None

@@ -242,23 +242,22 @@ def _execute_all(tasks: list[tuple], jobs: int, scheduler: str | None = None,
     starts last and leaves a core idle); the records keep the tasks' order. ``label``: print the
     progress (runs done, pace, time left) under that name."""
     order = sorted(range(len(tasks)), key=lambda i: -_cost_estimate(tasks[i][0]))
-    if scheduler is None and label is not None:  # finished runs loaded here, the rest run with a progress line
-        records = [_finished(t[0], t[1], t[2], t[3]) for t in tasks]
-        todo = [i for i, r in enumerate(records) if r is None]
-        prog = Progress(label, len(tasks), reused=len(tasks) - len(todo), unit="runs")
-        rank = {i: r for r, i in enumerate(order)}
-        done = run_tasks(execute, [tasks[i] for i in todo], jobs=jobs, progress=prog,
-                         order=sorted(range(len(todo)), key=lambda j: rank[todo[j]]))
-        for i, rec in zip(todo, done):
-            records[i] = rec
-        return records
-    if scheduler is None:
+    if scheduler is None and label is None:
         if jobs <= 1:
             return [execute(*t) for t in tasks]
         return run_tasks(execute, tasks, jobs=jobs, order=order)
-    # on a cluster the client loads finished runs and stores each new record as it arrives
+    # finished runs are loaded here; the rest run (longest first) with a progress line
     records: list = [_finished(t[0], t[1], t[2], t[3]) for t in tasks]
     todo = [i for i, r in enumerate(records) if r is None]
+    rank = {i: r for r, i in enumerate(order)}
+    todo_order = sorted(range(len(todo)), key=lambda j: rank[todo[j]])
+    if scheduler is None:
+        prog = Progress(label, len(tasks), reused=len(tasks) - len(todo), unit="runs")
+        done = run_tasks(execute, [tasks[i] for i in todo], jobs=jobs, progress=prog, order=todo_order)
+        for i, rec in zip(todo, done):
+            records[i] = rec
+        return records
+    # on a cluster the client stores each new record as it arrives
     verbose = any(t[4] for t in tasks)
     prog = Progress("study", len(tasks), reused=len(tasks) - len(todo), unit="runs") if verbose else None
 
@@ -268,9 +267,8 @@ def _execute_all(tasks: list[tuple], jobs: int, scheduler: str | None = None,
         run, _, out, _, _ = tasks[i]
         _write_record(out / "runs" / f"{run.key}.json", rec)
 
-    rank = {i: r for r, i in enumerate(order)}
     run_tasks(execute_detached, [tasks[i][:2] + (tasks[i][3],) for i in todo], scheduler=scheduler,
-              order=sorted(range(len(todo)), key=lambda j: rank[todo[j]]), on_result=store, progress=prog)
+              order=todo_order, on_result=store, progress=prog)
     return records
 
 
