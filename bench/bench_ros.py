@@ -82,9 +82,11 @@ def breakdown(folder: Path, K: int, t0_ns: int = 0, t1_ns: int = 2**63 - 1) -> d
     return ms
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process (every thread) so far."""
-    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def _cpu_s(pid: int, main_thread: bool = False) -> float:
+    """User + system CPU seconds of a process (every thread, or with ``main_thread`` the thread
+    that runs the executor and the callbacks; the rest are DDS's) so far."""
+    path = f"/proc/{pid}/task/{pid}/stat" if main_thread else f"/proc/{pid}/stat"
+    f = Path(path).read_text().rsplit(")", 1)[1].split()
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
@@ -172,14 +174,17 @@ def inner(lanes: int, horizon: float, with_block_1: bool) -> dict:
             t0 = time.perf_counter()
             s.driver.set_controller(P[:n])
             cpu0 = {k: _cpu_s(v) for k, v in pids.items()}
+            main0 = {k: _cpu_s(v, True) for k, v in pids.items()}
             t0_ns = time.monotonic_ns()
             rec = s.driver.run_episode(seeds[:n], loop.to_dict(), P[:n], name=label, block=block)
             t1_ns = time.monotonic_ns()
             cpu = {k: (_cpu_s(v) - cpu0[k]) / res["K"] * 1e3 for k, v in pids.items()}
+            main = {k: (_cpu_s(v, True) - main0[k]) / res["K"] * 1e3 for k, v in pids.items()}
             t1 = time.perf_counter()
             sc = score(rec["path"])
             res[label] = {"wall_s": time.perf_counter() - t0, "episode_s": rec["wall_s"], "score_s": time.perf_counter() - t1,
                           "J": sc["J"].tolist(), "counts": sc["counts"].tolist(), "cpu_ms_per_period": cpu,
+                          "main_ms_per_period": main,
                           "span_ns": [t0_ns, t1_ns]}
     res["exit_codes"] = s.launcher.exit_codes
     for label in ("single", "single_lock_step"):
@@ -236,11 +241,12 @@ def main() -> None:
               f"{g['episode_s'] / res[eng]:9.0f}x {a.horizon / g['episode_s']:10.1f}x {g['max_rel_diff']:15.1e} "
               f"{'same' if g['counts_equal'] else 'DIFFER':>6s}")
     print("goals: single-lane 4000 periods <= 4 s; 100-lane generation with blocks <= 3 s")
-    print("CPU per period (ms, every thread of each process, over the episode):")
+    print("CPU per period (ms, every thread of each process, over the episode; in brackets its main thread,"
+          " which runs the executor and the callbacks, the rest being DDS's threads):")
     for key, label, _ in rows[:3]:
         if key in res:
-            c = res[key]["cpu_ms_per_period"]
-            print(f"  {label.strip():42s} " + ", ".join(f"{k} {v:.2f}" for k, v in c.items())
+            c, mt = res[key]["cpu_ms_per_period"], res[key]["main_ms_per_period"]
+            print(f"  {label.strip():42s} " + ", ".join(f"{k} {v:.2f} ({mt[k]:.2f})" for k, v in c.items())
                   + f"; total {sum(c.values()):.2f}")
     for key in ("single", "single_lock_step"):
         bd = res[key]["breakdown"]

@@ -69,6 +69,15 @@ def main(src: str, out: str) -> int:
                                  f"(ready at start: {res.get('ready')})")
             return fut.result()
 
+        def close_rec(req, timeout=60.0):
+            """~/close as the relay calls it: again while the answer is pending."""
+            t_end = time.monotonic() + timeout
+            while True:
+                r = call(close, req)
+                if not r.pending or time.monotonic() > t_end:
+                    return r
+                time.sleep(0.01)
+
         def prepare(episode, loop):
             return call(prep, PrepareEpisode.Request(episode=episode, name=f"ep{episode}", seeds=ep["seeds"],
                                                      block=ep["block"], protocol=ep["protocol"],
@@ -79,7 +88,7 @@ def main(src: str, out: str) -> int:
         named["network"]["sc"]["delay"] = {"kind": "trace", "path": str(out_dir / "trace.txt")}
         r = prepare(5, named)
         res["refused_trace"] = [r.success, r.message]
-        r = call(close, CloseRecording.Request(episode=9, topics=[], counts=[], counts_json=""))
+        r = close_rec(CloseRecording.Request(episode=9, topics=[], counts=[], counts_json=""))
         res["close_not_open"] = [r.success, r.message]
 
         # the episode itself, message by message as the nodes would publish it
@@ -93,8 +102,8 @@ def main(src: str, out: str) -> int:
                 time.sleep(0.002)  # 26 of 100 Ticks messages were still not delivered 2 s later
         res["published"] = len(order)
         res["publish_s"] = time.monotonic() - t0
-        r = call(close, CloseRecording.Request(episode=1, topics=list(announced), counts=list(announced.values()),
-                                               counts_json=json.dumps(counts_json)))
+        r = close_rec(CloseRecording.Request(episode=1, topics=list(announced), counts=list(announced.values()),
+                                             counts_json=json.dumps(counts_json)))
         res["closed"] = [r.success, r.message, r.path]
         closed_path = r.path
 
@@ -103,8 +112,10 @@ def main(src: str, out: str) -> int:
         pubs["/ncs/sensor"].publish(bytes(rec.messages["/ncs/sensor"][0][2]) if "/ncs/sensor" in rec.messages
                                     else bytes(next(iter(rec.messages.values()))[0][2]))
         t0, c0 = time.monotonic(), _cpu(proc.pid)
-        r = call(close, CloseRecording.Request(episode=2, topics=["/ncs/sensor"], counts=[2], counts_json="{}"))
-        res["short"] = [r.success, r.message, r.path, time.monotonic() - t0]
+        first = call(close, CloseRecording.Request(episode=2, topics=["/ncs/sensor"], counts=[2], counts_json="{}"))
+        res["short_first"] = [first.success, first.pending, first.message]
+        r = close_rec(CloseRecording.Request(episode=2, topics=["/ncs/sensor"], counts=[2], counts_json="{}"))
+        res["short"] = [r.success, r.message, r.path, time.monotonic() - t0, r.pending]
         res["recorder_cpu_while_waiting"] = _cpu(proc.pid) - c0
         res["files"] = sorted(p.name for p in (out_dir / "rec").iterdir())
         proc.send_signal(signal.SIGTERM)     # the recorder's part is done: only our listener remains

@@ -621,8 +621,10 @@ def test_recorder_node_records_what_it_is_sent_and_closes_on_request(single, tmp
     opens the file (and refuses a loop naming a trace file), every message published to it is
     recorded, ``~/close`` with the announced counts gives a recording that scores as its source,
     and ``replay`` re-publishes it to a subscriber that hears every command; 30 bit flips of the
-    node's file are each refused or scored identically (:func:`_fuzz`); a close announcing more than was sent answers false after ``close_timeout``, naming the topic,
-    and leaves a ``.part``; the node exits 0 on SIGTERM."""
+    node's file are each refused or scored identically (:func:`_fuzz`). A close announcing more
+    than was sent is answered at once with ``pending`` (naming the topic that is short), and, asked
+    again, with false once ``close_timeout`` has passed, leaving a ``.part``; the node exits 0 on
+    SIGTERM."""
     from ncs_bringup.score import score
     cmd = f"ip link set lo up && exec {sys.executable} {REPO / 'tests' / 'recording_scenario.py'} {single} {tmp_path}"
     r = subprocess.run(["unshare", "-n", "bash", "-c", cmd], capture_output=True, text=True, timeout=240)
@@ -642,8 +644,9 @@ def test_recorder_node_records_what_it_is_sent_and_closes_on_request(single, tmp
     _fuzz(Path(path), tmp_path / "fuzz", 30, seed=7)     # what the node wrote: validated as well
     assert res["replay"]["exit"] == 0 and "REPLAYED 603" in res["replay"]["out"], report
     assert res["replay"]["commands_heard"] == 100, report
-    ok, msg, path, waited = res["short"]
-    assert not ok and "/ncs/sensor has 1 of 2" in msg and path == "" and 1.5 <= waited <= 15, report
+    assert res["short_first"] == [False, True, "recorder: waiting for /ncs/sensor has 1 of 2"], report
+    ok, msg, path, waited, pending = res["short"]
+    assert not ok and not pending and "/ncs/sensor has 1 of 2" in msg and path == "" and 1.5 <= waited <= 15, report
     assert res["recorder_cpu_while_waiting"] < 0.5 * waited, report   # waits, does not spin
     assert res["files"] == ["ep1.mcap", "ep2.mcap.part"], report
     assert res["recorder_exit"] == 0, report

@@ -80,7 +80,7 @@ def test_saturated_loop_with_an_overshoot_limit_gives_the_engines_J(tmp_path):
     overshoot limit: the J scored from the recording equals the engine's to 1e-9 relative, lanes
     and single-lane; every command within umax; a lane past the limit scores in (B, 2B]."""
     r = run_scenario("saturated", tmp_path)
-    assert all(c == 0 for c in r["exit_codes"].values()), r
+    assert all(c == 0 for c in r["exit_codes"].values()), (r["exit_codes"], r.get("logs", ""))
     for case, engine in (("lanes", "engine"), ("single", "engine_single")):
         assert close(r[case]["J"], r[engine]["J"]), (case, r[case]["J"], r[engine]["J"])
         assert r[case]["counts"] == r[engine]["counts"]
@@ -95,7 +95,7 @@ def test_the_plant_clips_a_controller_that_does_not_saturate(tmp_path):
     the recorded peak |u| > umax) drives the plant as the engine's saturated loop without
     anti-windup does (the same ITAE to 1e-9)."""
     r = run_scenario("plant_clips", tmp_path)
-    assert all(c == 0 for c in r["exit_codes"].values()), r
+    assert all(c == 0 for c in r["exit_codes"].values()), (r["exit_codes"], r.get("logs", ""))
     assert close(r["ITAE"], r["engine_ITAE"]), (r["ITAE"], r["engine_ITAE"])
     assert max(r["peak_u"]) > 1.5 and max(r["engine_peak_u"]) == 1.5
 
@@ -383,8 +383,19 @@ def test_score_refuses_non_mcap_and_truncated(tmp_path):
         score(tmp_path / "missing.mcap")
 
 
+class _FakeNode:
+    """Enough of a node for the spin loop: keeps the timers it is given."""
+
+    def __init__(self):
+        self.timers = []
+
+    def create_timer(self, period, callback, clock=None):
+        self.timers.append(callback)
+
+
 class _FakeExecutor:
-    """Enough of an rclpy executor for the spin loop: counts wake-ups, never shuts down."""
+    """Enough of an rclpy executor for the spin loop: each spin runs the node's timers once (one
+    wake-up), until the future is done; never shuts down."""
 
     class _Ctx:
         def ok(self) -> bool:
@@ -400,20 +411,105 @@ class _FakeExecutor:
     def remove_node(self, node):
         self.nodes.remove(node)
 
-    def spin_once(self, timeout_sec=None):
-        self.woken += 1
-        if self.woken == self.stop_after:
-            self.stop.set()  # what SIGTERM's handler does when its KeyboardInterrupt is swallowed
+    def shutdown(self):
+        self.shut = True
+
+    def spin_until_future_complete(self, future, timeout_sec=None):
+        while not future.done():
+            self.woken += 1
+            if self.woken == self.stop_after:
+                self.stop.set()  # what SIGTERM's handler does when its KeyboardInterrupt is swallowed
+            for cb in self.nodes[0].timers:
+                cb()
+            if self.woken > 100:
+                raise AssertionError("the spin did not end 97 wake-ups after the stop flag was set")
 
 
 def test_spin_loop_ends_on_sigterm_flag_even_if_its_exception_was_swallowed():
     """A KeyboardInterrupt raised in a signal handler while a __del__ runs is dropped by Python (a
-    recorder once spun on until SIGKILL that way); the loop also watches the flag the handler sets."""
+    recorder once spun on until SIGKILL that way); the loop also watches the flag the handler sets,
+    from a timer of the node: the spin ends at the wake-up that finds it set."""
     from ncs_ros import rosnode
     rosnode._STOP.clear()
     ex = _FakeExecutor(3, rosnode._STOP)
+    node = _FakeNode()
     try:
-        rosnode._spin("node", ex)
+        rosnode._spin(node, ex)
     finally:
         rosnode._STOP.clear()
-    assert ex.woken == 3 and ex.nodes == []
+    assert ex.woken == 3 and ex.nodes == [] and len(node.timers) == 1 and ex.shut
+
+
+class _Endpoint:
+    def __init__(self, node_name, node_namespace="/ncs"):
+        self.node_name, self.node_namespace = node_name, node_namespace
+
+
+class _GraphNode:
+    """Enough of a node for the match checks: a graph of subscriptions and publishers by topic."""
+
+    def __init__(self, subs=None, pubs=None):
+        self.subs, self.pubs = subs or {}, pubs or {}
+
+    def get_namespace(self):
+        return "/ncs"
+
+    def get_subscriptions_info_by_topic(self, t):
+        return [_Endpoint(n) for n in self.subs.get(t, [])]
+
+    def count_publishers(self, t):
+        return len(self.pubs.get(t, []))
+
+
+class _Matched:
+    def __init__(self, n):
+        self.n = n
+
+    def get_subscription_count(self):
+        return self.n
+
+    def get_publisher_count(self):
+        return self.n
+
+
+@pytest.mark.parametrize("subs, matched, expect", [
+    ({"/ncs/command": ["netem", "recorder"]}, 2, None),
+    ({"/ncs/command": ["netem", "recorder"]}, 1, "(1 of 2 subscribers)"),
+    ({"/ncs/command": ["netem"]}, 1, "no subscription of /ncs/recorder seen yet"),
+    ({}, 0, "(0 of 1 subscribers; no subscription of /ncs/recorder seen yet)"),
+], ids=["all-matched", "one-short", "recorder-not-seen", "nothing"])
+def test_wait_matched_requires_the_recorders_subscription(subs, matched, expect):
+    """A writer matched to every subscriber this node's graph shows is not enough when that graph
+    does not show the recorder yet (the first 916 commands of an episode went unrecorded so)."""
+    from ncs_ros.rosnode import wait_matched
+    why = wait_matched(_GraphNode(subs=subs), {"/ncs/command": _Matched(matched)}, timeout=0.05)
+    if expect is None:
+        assert why is None
+    else:
+        assert why.startswith("publishers not matched to their subscribers after 0.05 s: /ncs/command ") and \
+            expect in why, why
+
+
+@pytest.mark.parametrize("pubs, matched, expect", [
+    ({"/ncs/sensor": ["plant"]}, 1, None),
+    ({"/ncs/sensor": ["plant", "yours"]}, 1, "/ncs/sensor (1 of 2 publishers)"),
+    ({}, 0, "/ncs/sensor (0 of 1 publishers)"),
+], ids=["matched", "one-short", "none-yet"])
+def test_wait_publishers_matched_counts_the_graphs_publishers(pubs, matched, expect):
+    from ncs_ros.rosnode import wait_publishers_matched
+    why = wait_publishers_matched(_GraphNode(pubs=pubs), {"/ncs/sensor": _Matched(matched)}, timeout=0.05)
+    assert why == (None if expect is None else
+                   f"subscriptions not matched to their publishers after 0.05 s: {expect}")
+
+
+def test_quiet_gc_freezes_what_start_up_built():
+    import gc
+
+    from ncs_ros.rosnode import quiet_gc
+    before = gc.get_threshold()
+    try:
+        quiet_gc(gen0=12345)
+        assert gc.get_freeze_count() > 0 and gc.get_threshold()[0] == 12345
+    finally:
+        gc.unfreeze()
+        gc.set_threshold(*before)

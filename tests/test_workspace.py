@@ -40,7 +40,8 @@ INTERFACES = {
     "srv/PrepareEpisode.Response": {"success": "boolean", "message": "string"},
     "srv/CloseRecording.Request": {"episode": "uint64", "topics": "sequence<string>",
                                    "counts": "sequence<uint64>", "counts_json": "string"},
-    "srv/CloseRecording.Response": {"success": "boolean", "message": "string", "path": "string"},
+    "srv/CloseRecording.Response": {"success": "boolean", "pending": "boolean", "message": "string",
+                                    "path": "string"},
     "action/RunEpisode.Goal": {"name": "string", "seeds": "sequence<uint64>", "block": "uint32",
                                "protocol": "string", "loop_json": "string"},  # loop_json: 16:22 change
     "action/RunEpisode.Result": {

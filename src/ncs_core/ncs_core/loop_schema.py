@@ -278,9 +278,12 @@ NODES: dict[str, dict[str, Field]] = {
              "episode fails naming it", live=True),
         Field("feedback_every", "integer", 100, "action feedback every this many sampling instants", lo=1,
               live=True),
+        Field("match_settle", "real", 0.5, "seconds each endpoint of the plant and the controller must have been "
+              "in the graph before an episode starts (a node that appeared just now: its DDS writers may match "
+              "the recorder some milliseconds after the graph shows them)", "s", lo=0.0, hi=60.0, live=True),
         _SIM)},
     "recorder": _own(Field("out_dir", "text", "out/recordings", "folder of the recordings (<name>.mcap)"),
-                     _pos("close_timeout", 30.0, "how long (wall clock) ~/close waits for announced messages"),
+                     _pos("close_timeout", 30.0, "how long (wall clock, from the first ~/close) the announced messages may take"),
                      _SIM),
     "tuner": _own(
         Field("params_file", "text", "", "the testbed's ROS 2 parameter file (the loop to tune on)"),

@@ -137,6 +137,7 @@ class LoopRelayNode(Node):
             goal_callback=lambda _g: GoalResponse.REJECT if self._conductor is not None else GoalResponse.ACCEPT,
             cancel_callback=lambda _g: CancelResponse.ACCEPT)
         from rclpy.clock import Clock as RClock, ClockType
+        self._first_seen: dict = {}   # (namespace, node, topic, is_subscription) -> when the graph first showed it
         self._steady = RClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.5, self._watchdog, clock=self._steady)
         self._poll = self.create_timer(0.05, self._wake, clock=self._steady, autostart=False)  # see _pause
@@ -253,6 +254,8 @@ class LoopRelayNode(Node):
                  ("sensor", "measurement", "command", "actuation", "output")]
         need += [(topics.CLOCK, True, "recorder", "the recorder's subscription of"),
                  (topics.DIAGNOSTICS, True, "recorder", "the recorder's subscription of")]
+        now = time.monotonic()
+        settle = float(self.prm.value("match_settle"))
         for topic, subs, role, what in need:
             eps = others(topic, subs, role)
             if not eps:
@@ -260,6 +263,14 @@ class LoopRelayNode(Node):
                 return f"waiting for {what} {topic}: {who}"
             if role in ("plant", "controller") and self.ep is not None:
                 self.ep.role_names[role] = eps[0].node_name
+                # a node of yours (not the project's, which ~/prepare checks): in the graph for
+                # match_settle seconds, so that its writers have matched the recorder's readers too
+                # (the graph here shows an endpoint as soon as its announcement arrives here)
+                key = (eps[0].node_namespace, eps[0].node_name, topic, subs)
+                young = now - self._first_seen.setdefault(key, now)
+                if eps[0].node_name != role and young < settle:
+                    return (f"waiting {settle - young:.2f} s more for {what} {topic} (the {role} "
+                            f"{eps[0].node_name}, just discovered) to match the recorder")
         proto = self.ep.protocol
         for sig, pub in self.pub[proto].items():
             n = len(self._endpoints(names[sig], True))
@@ -379,7 +390,13 @@ class LoopRelayNode(Node):
                   "overruns": ep.overruns}
         req = CloseRecording.Request(episode=ep.number, topics=list(announced), counts=list(announced.values()),
                                      counts_json=json.dumps(counts))
-        r = await self._answer(self.close.call_async(req))
+        while True:  # the recorder answers at once: pending while announced messages are still arriving
+            r = await self._answer(self.close.call_async(req))
+            if not r.pending:
+                break
+            if gh.is_cancel_requested:
+                raise EpisodeFailed(f"cancelled while closing the recording ({r.message})")
+            await self._pause(0.002)
         if not r.success:
             raise EpisodeFailed(f"the recorder could not close the recording: {r.message}")
         return r.path

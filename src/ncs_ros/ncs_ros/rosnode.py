@@ -102,8 +102,8 @@ def make_executor(events: bool = False, name: str = ""):
     return SingleThreadedExecutor()
 
 
-#: Set by SIGTERM or SIGINT; the spin loop checks it at every wake-up (at most 0.2 s apart, and a steady
-#: 0.1 s timer wakes the executor) and stops cleanly. The handler raises nothing: an exception
+#: Set by SIGTERM or SIGINT; a steady 0.1 s timer of :func:`_spin` checks it and ends the spin
+#: cleanly. The handler raises nothing: an exception
 #: raised inside a callback is caught and logged as FATAL by the executor (the EventsExecutor
 #: does so for every timer), and one raised while a ``__del__`` runs is dropped by Python.
 _STOP = threading.Event()
@@ -114,33 +114,75 @@ def _interrupt(*_a) -> None:
 
 
 def _spin(node, executor) -> None:
-    """``rclpy.spin`` that also ends when SIGTERM has set :data:`_STOP`."""
+    """``rclpy.spin`` that also ends when SIGTERM has set :data:`_STOP`: the executor runs its own
+    loop (the EventsExecutor's, in C++, which returns to Python only for callbacks) until a steady
+    0.1 s timer sees the flag; the timer's callback is also where Python's signal handlers run."""
+    from rclpy.clock import Clock, ClockType
+    from rclpy.task import Future
+    stopped = Future()
+
+    def check() -> None:
+        if _STOP.is_set() and not stopped.done():
+            stopped.set_result(True)
+    node.create_timer(0.1, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
     executor.add_node(node)
     try:
         while executor.context.ok() and not _STOP.is_set():
-            executor.spin_once(timeout_sec=0.2)
+            executor.spin_until_future_complete(stopped, timeout_sec=1.0)
     finally:
         executor.remove_node(node)
+        # tear the executor's callbacks down now, while rclpy is whole, not when the interpreter
+        # ends (the EventsExecutor's destructor then touches Python objects being finalised)
+        executor.shutdown()
 
 
-def wait_matched(node, pubs: dict, timeout: float = 20.0) -> str | None:
+def wait_matched(node, pubs: dict, timeout: float = 20.0, readers: tuple = ("recorder",)) -> str | None:
     """Block until every publisher in ``pubs`` (topic -> publisher) is matched to every subscriber
-    the graph shows for its topic, and to at least one; ``None`` then, else after ``timeout``
+    the graph shows for its topic, to at least one, and the graph shows a subscription of each
+    node named in ``readers`` (in this node's namespace); ``None`` then, else after ``timeout``
     seconds what is still unmatched.
 
     A reliable, volatile writer delivers only to readers it has matched when it writes: a sample
     published before the recorder's reader is matched on the writer's side is never recorded
     (seen under load and between hosts: the recorder then waited for messages that never came).
-    The check is on the writer's side, where it counts."""
+    The check is on the writer's side, where it counts, and it names the recorder: this node's view
+    of the graph can lag the relay's, which has seen the recorder's subscriptions before it asks
+    for ``~/prepare`` (on two loaded cores the first 916 commands of an episode once went
+    unrecorded, the controller having been matched to the relay alone)."""
     import time
     t_end = time.monotonic() + timeout
+    ns = node.get_namespace()
     while True:
-        short = [f"{t} ({p.get_subscription_count()} of {max(1, node.count_subscribers(t))} subscribers)"
-                 for t, p in pubs.items() if p.get_subscription_count() < max(1, node.count_subscribers(t))]
+        short = []
+        for t, p in pubs.items():
+            info = node.get_subscriptions_info_by_topic(t)
+            absent = [r for r in readers if not any(e.node_name == r and e.node_namespace == ns for e in info)]
+            n = max(1, len(info))
+            if p.get_subscription_count() < n or absent:
+                short.append(f"{t} ({p.get_subscription_count()} of {n} subscribers"
+                             + "".join(f"; no subscription of {ns.rstrip('/')}/{r} seen yet" for r in absent) + ")")
         if not short:
             return None
         if time.monotonic() >= t_end:
             return f"publishers not matched to their subscribers after {timeout:g} s: " + ", ".join(short)
+        time.sleep(0.01)
+
+
+def wait_publishers_matched(node, subs: dict, timeout: float = 20.0) -> str | None:
+    """The reader's side of :func:`wait_matched`: block until every subscription in ``subs``
+    (topic -> subscription) is matched to every publisher the graph shows for its topic, and to at
+    least one; ``None`` then, else after ``timeout`` seconds what is still unmatched. What the
+    recorder checks before an episode: a publisher of a node the testbed does not prepare (your
+    plant or controller) is matched by then, or its first messages would go unrecorded."""
+    import time
+    t_end = time.monotonic() + timeout
+    while True:
+        short = [f"{t} ({s.get_publisher_count()} of {max(1, node.count_publishers(t))} publishers)"
+                 for t, s in subs.items() if s.get_publisher_count() < max(1, node.count_publishers(t))]
+        if not short:
+            return None
+        if time.monotonic() >= t_end:
+            return f"subscriptions not matched to their publishers after {timeout:g} s: " + ", ".join(short)
         time.sleep(0.01)
 
 
@@ -153,6 +195,20 @@ def log_prepared(node, req, resp) -> None:
         node.get_logger().info(line)
     else:
         node.get_logger().error(line)
+
+
+def quiet_gc(gen0: int = 50_000) -> None:
+    """Keep Python's cyclic garbage collector off the per-message path of a node: everything
+    built so far (modules, the node, its models) is moved out of the collector's reach
+    (``gc.freeze``), and a young-generation collection runs after ``gen0`` net allocations
+    instead of 700. The messages a node handles hold no reference cycles; reference counting frees
+    them. Without this the collector took about 4 % of the testbed's CPU in a single-lane episode
+    (``perf record -a`` over ``bench/bench_ros.py``), most of it in full collections walking the
+    modules' objects."""
+    import gc
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(gen0, 20, 100)
 
 
 def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
@@ -174,10 +230,8 @@ def spin_main(make_node: Callable, args=None, events: bool = False) -> int:
         node.get_logger().info(f"started: pid {os.getpid()}, ROS_DOMAIN_ID {os.environ.get('ROS_DOMAIN_ID', '0')}")
         import faulthandler  # SIGUSR1: every thread's Python stack to stderr (the launcher asks
         faulthandler.register(signal.SIGUSR1, all_threads=True)  # a node that does not stop)
-        from rclpy.clock import Clock, ClockType
-        # wake the executor now and then so that Python-level signal handlers get to run
-        node.create_timer(0.1, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
         executor = make_executor(events, node.get_name())
+        quiet_gc()
         prof_dir = os.environ.get("NCS_PROFILE")  # a folder: each node writes <name>.prof (cProfile)
         if prof_dir:
             import cProfile
