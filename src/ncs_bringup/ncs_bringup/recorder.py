@@ -16,8 +16,9 @@ Services (namespace ``/ncs``):
     still short ``close_timeout`` seconds of wall time after the first call, the file is left as
     ``.part`` and the next call answers ``success=false`` naming the topic that is short.
 
-No callback waits, so the node runs on rclpy's EventsExecutor (its cost per recorded message is
-about half the single-threaded executor's: ``bench/bench_ros.py``, CPU per period).
+No callback waits, so the node runs on rclpy's EventsExecutor, which takes less CPU per recorded
+message than the single-threaded executor (``bench/bench_ros.py``, CPU per period, against
+``NCS_EXECUTOR=single``).
 
 Every recorded topic (:data:`ncs_bringup.recording.RECORDED`: both protocols' data topics,
 ``/clock``, ``/diagnostics``) is subscribed raw (CDR exactly as it came off the wire) with

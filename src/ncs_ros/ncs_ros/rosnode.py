@@ -136,6 +136,20 @@ def _spin(node, executor) -> None:
         executor.shutdown()
 
 
+def _poll_matched(short, timeout: float, what: str) -> str | None:
+    """Call ``short()`` (what is still unmatched, as a list of strings) every 10 ms until it is
+    empty (``None`` then) or ``timeout`` seconds have passed (then ``what`` and the list)."""
+    import time
+    t_end = time.monotonic() + timeout
+    while True:
+        left = short()
+        if not left:
+            return None
+        if time.monotonic() >= t_end:
+            return f"{what} after {timeout:g} s: " + ", ".join(left)
+        time.sleep(0.01)
+
+
 def wait_matched(node, pubs: dict, timeout: float = 20.0, readers: tuple = ("recorder",)) -> str | None:
     """Block until every publisher in ``pubs`` (topic -> publisher) is matched to every subscriber
     the graph shows for its topic, to at least one, and the graph shows a subscription of each
@@ -149,23 +163,19 @@ def wait_matched(node, pubs: dict, timeout: float = 20.0, readers: tuple = ("rec
     of the graph can lag the relay's, which has seen the recorder's subscriptions before it asks
     for ``~/prepare`` (on two loaded cores the first 916 commands of an episode once went
     unrecorded, the controller having been matched to the relay alone)."""
-    import time
-    t_end = time.monotonic() + timeout
     ns = node.get_namespace()
-    while True:
-        short = []
+
+    def short() -> list:
+        out = []
         for t, p in pubs.items():
             info = node.get_subscriptions_info_by_topic(t)
             absent = [r for r in readers if not any(e.node_name == r and e.node_namespace == ns for e in info)]
             n = max(1, len(info))
             if p.get_subscription_count() < n or absent:
-                short.append(f"{t} ({p.get_subscription_count()} of {n} subscribers"
-                             + "".join(f"; no subscription of {ns.rstrip('/')}/{r} seen yet" for r in absent) + ")")
-        if not short:
-            return None
-        if time.monotonic() >= t_end:
-            return f"publishers not matched to their subscribers after {timeout:g} s: " + ", ".join(short)
-        time.sleep(0.01)
+                out.append(f"{t} ({p.get_subscription_count()} of {n} subscribers"
+                           + "".join(f"; no subscription of {ns.rstrip('/')}/{r} seen yet" for r in absent) + ")")
+        return out
+    return _poll_matched(short, timeout, "publishers not matched to their subscribers")
 
 
 def wait_publishers_matched(node, subs: dict, timeout: float = 20.0) -> str | None:
@@ -174,16 +184,10 @@ def wait_publishers_matched(node, subs: dict, timeout: float = 20.0) -> str | No
     least one; ``None`` then, else after ``timeout`` seconds what is still unmatched. What the
     recorder checks before an episode: a publisher of a node the testbed does not prepare (your
     plant or controller) is matched by then, or its first messages would go unrecorded."""
-    import time
-    t_end = time.monotonic() + timeout
-    while True:
-        short = [f"{t} ({s.get_publisher_count()} of {max(1, node.count_publishers(t))} publishers)"
-                 for t, s in subs.items() if s.get_publisher_count() < max(1, node.count_publishers(t))]
-        if not short:
-            return None
-        if time.monotonic() >= t_end:
-            return f"subscriptions not matched to their publishers after {timeout:g} s: " + ", ".join(short)
-        time.sleep(0.01)
+    def short() -> list:
+        return [f"{t} ({s.get_publisher_count()} of {max(1, node.count_publishers(t))} publishers)"
+                for t, s in subs.items() if s.get_publisher_count() < max(1, node.count_publishers(t))]
+    return _poll_matched(short, timeout, "subscriptions not matched to their publishers")
 
 
 def log_prepared(node, req, resp) -> None:
@@ -201,8 +205,8 @@ def quiet_gc(gen0: int = 50_000) -> None:
     """Keep Python's cyclic garbage collector off the per-message path of a node: everything
     built so far (modules, the node, its models) is moved out of the collector's reach
     (``gc.freeze``), and a young-generation collection runs after ``gen0`` net allocations
-    instead of 700. The messages a node handles hold no reference cycles; reference counting frees
-    them. Without this the collector took about 4 % of the testbed's CPU in a single-lane episode
+    instead of 700. Messages are freed by reference counting as they go; a cycle, if one is made,
+    is still collected, only later. Without this the collector took about 4 % of the testbed's CPU in a single-lane episode
     (``perf record -a`` over ``bench/bench_ros.py``), most of it in full collections walking the
     modules' objects."""
     import gc
